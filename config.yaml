@@ -1,0 +1,64 @@
+# Default run: the bundled real motion capture (resources/cmu), a few minutes on 2 CPU cores.
+# Every key is checked against workflow/schemas/config.schema.yaml at start-up.
+# Overlays for other runs live in config/ (snakemake --configfile config/<name>.yaml).
+
+results: results          # where every artifact lands: results/{dataset}/{subject}/{sequence}/{chunk}/
+fps: 50                   # working frame rate (mocap is resampled to it)
+chunk_frames: 2000        # sequences are cut into the fewest equal chunks of at most this many frames
+min_frames: 50            # shorter sequences are an error
+torch_threads: 1          # torch threads per job (jobs run in parallel; 2 cores -> 2 jobs x 1)
+
+datasets:
+  cmu:
+    format: bvh
+    root: resources/cmu
+    sheet: resources/cmu/samples.tsv
+    enabled: true
+    ground_offset_m: 0.0
+    # Source-skeleton option sets; the sheet's `skeleton` column picks one per sequence.
+    skeletons:
+      daz:            # CMU motions retargeted onto one Daz-style avatar (centimetres, no toes)
+        joint_map: daz
+        length_unit_m: 0.01
+        up_axis: y
+        drop_first_frame: true
+      cmu_mb:         # original CMU subject skeletons, MotionBuilder-friendly names
+        joint_map: cmu_mb
+        length_unit_m: 0.056444
+        up_axis: y
+        drop_first_frame: true
+      cmu_max:        # original CMU subject skeletons, 3dsMax-friendly names
+        joint_map: cmu_max
+        length_unit_m: 0.056444
+        up_axis: y
+        drop_first_frame: false
+
+ingest:
+  source_lowpass_hz: 12.0     # anti-alias low-pass before downsampling (only when the source rate is higher)
+  stance_speed_mps: 0.2       # ground placement: a foot is in stance below this speed ...
+  ball_foot_offset:           # toeless sources: ball of the foot placed along the foot's forward axis
+    forward_m: 0.13
+    down_m: 0.05
+
+keypoints:
+  backend: simulated
+  seed: 0
+  camera:
+    image_size: [1000, 1000]  # width, height (px)
+    focal_px: 1150.0
+    distance_m: 4.5           # horizontal distance from the subject's mean position
+    height_m: 1.5
+    azimuth_deg: 0.0          # 0 = in front of the subject's mean heading
+  preset: hmr                 # hmr (HMR-class, paper Table 3) | blazepose (measured, shared/data/video)
+  noise: {}                   # overrides of the preset's parameters (see docs/keypoints.md)
+
+ik:
+  mean_bone_length_m: null    # the person's scale; null = the template body's mean bone length
+
+smooth:
+  order: 4
+  cutoff_hz: 6.0
+
+evaluate:
+  contact_height_m: 0.03
+  contact_speed_mps: 0.2

@@ -1,0 +1,138 @@
+"""HDF5 artifacts: the files stages exchange (SPEC.md "Artifacts").
+
+Every artifact is written atomically: to a temporary file in the same folder, renamed into
+place only after it is complete and closed, so a failed stage leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from physmotion import __version__, skeleton
+
+
+class ArtifactError(ValueError):
+    """An artifact is missing, corrupt or lacks a field; the message names file and field."""
+
+
+@contextlib.contextmanager
+def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """Open ``path`` for writing through a temporary sibling; rename into place on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.h5", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_artifact(
+    path: str | os.PathLike,
+    stage: str,
+    fps: float,
+    datasets: Mapping[str, tuple[np.ndarray, str]],
+    config: Mapping[str, Any] | None = None,
+    inputs: Sequence[str] = (),
+    attrs: Mapping[str, Any] | None = None,
+    float64: Sequence[str] = (),
+) -> None:
+    """Write one stage artifact.
+
+    Args:
+        datasets: name -> (array, units). Names may contain ``/`` for groups. Float arrays are
+            stored as float32 unless they are float64 already and listed in ``keep_float64``.
+        config: the stage's own settings (stored as JSON).
+        attrs: extra root attributes (sequence metadata).
+    """
+    frames = None
+    for name, (arr, _) in datasets.items():
+        if name in ("joints", "keypoints2d", "root_pos"):
+            frames = int(np.asarray(arr).shape[0])
+            break
+    with atomic_h5(path) as f:
+        f.attrs["stage"] = stage
+        f.attrs["fps"] = float(fps)
+        f.attrs["frames"] = -1 if frames is None else frames
+        f.attrs["skeleton"] = skeleton.SKELETON_NAME
+        f.attrs["joint_names"] = json.dumps(list(skeleton.JOINT_NAMES))
+        f.attrs["physmotion_version"] = __version__
+        f.attrs["config"] = json.dumps(dict(config or {}), sort_keys=True, default=str)
+        f.attrs["inputs"] = json.dumps([str(p) for p in inputs])
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
+        for name, (arr, units) in datasets.items():
+            arr = np.asarray(arr)
+            if arr.dtype.kind == "f":
+                arr = arr.astype(np.float64 if name in float64 else np.float32)
+            ds = f.create_dataset(name, data=arr)
+            ds.attrs["units"] = units
+
+
+class Artifact:
+    """Read access to an artifact with errors that name the file and the missing field."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise ArtifactError(f"{self.path}: artifact not found")
+        try:
+            with h5py.File(self.path, "r") as f:
+                self.attrs = {k: _decode(v) for k, v in f.attrs.items()}
+                self._names: list[str] = []
+                f.visititems(lambda n, o: self._names.append(n) if isinstance(o, h5py.Dataset) else None)
+        except OSError as exc:
+            raise ArtifactError(f"{self.path}: not a readable HDF5 file ({exc})") from exc
+
+    @property
+    def fps(self) -> float:
+        return float(self.attrs["fps"])
+
+    @property
+    def config(self) -> dict:
+        return json.loads(self.attrs.get("config", "{}"))
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._names
+
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    def read(self, name: str, dtype: type = np.float64) -> np.ndarray:
+        """Dataset ``name`` as an array (floats cast to ``dtype``)."""
+        if name not in self._names:
+            raise ArtifactError(
+                f"{self.path}: no dataset '{name}' (stage '{self.attrs.get('stage')}'; "
+                f"has {', '.join(sorted(self._names))})"
+            )
+        with h5py.File(self.path, "r") as f:
+            arr = f[name][()]
+        if isinstance(arr, np.ndarray) and arr.dtype.kind == "f":
+            arr = arr.astype(dtype)
+        return arr
+
+    def units(self, name: str) -> str:
+        with h5py.File(self.path, "r") as f:
+            return _decode(f[name].attrs.get("units", ""))
+
+
+def _decode(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
