@@ -43,7 +43,32 @@ NUM_JOINTS = len(JOINT_NAMES)
 NUM_BONES = NUM_JOINTS - 1
 SKELETON_NAME = "physmotion24"
 
-PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
+PARENTS: tuple[int, ...] = (
+    -1,
+    0,
+    0,
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+    8,
+    9,
+    9,
+    9,
+    12,
+    13,
+    14,
+    16,
+    17,
+    18,
+    19,
+    20,
+    21,
+)
 
 # 15-joint evaluation skeleton (SPEC.md): pelvis, hips, knees, ankles, neck, head, shoulders,
 # elbows, wrists; foot metrics use ankles and balls of the feet.
@@ -52,9 +77,7 @@ FOOT_JOINTS: tuple[int, ...] = (7, 8, 10, 11)
 
 # Left/right mirror: index i of a mirrored skeleton holds joint MIRROR[i] of the original.
 MIRROR: tuple[int, ...] = tuple(
-    JOINT_NAMES.index(
-        n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")
-    )
+    JOINT_NAMES.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
     for n in JOINT_NAMES
 )
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import h5py
 import numpy as np
 
 from physmotion import __version__, skeleton
+from physmotion.io.atomic import atomic_path
 
 
 class ArtifactError(ValueError):
@@ -27,18 +27,8 @@ class ArtifactError(ValueError):
 @contextlib.contextmanager
 def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
     """Open ``path`` for writing through a temporary sibling; rename into place on success."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.h5", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            yield f
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path, suffix=".tmp.h5") as tmp, h5py.File(tmp, "w") as f:
+        yield f
 
 
 def write_artifact(
@@ -94,7 +84,9 @@ class Artifact:
             with h5py.File(self.path, "r") as f:
                 self.attrs = {k: _decode(v) for k, v in f.attrs.items()}
                 self._names: list[str] = []
-                f.visititems(lambda n, o: self._names.append(n) if isinstance(o, h5py.Dataset) else None)
+                f.visititems(
+                    lambda n, o: self._names.append(n) if isinstance(o, h5py.Dataset) else None
+                )
         except OSError as exc:
             raise ArtifactError(f"{self.path}: not a readable HDF5 file ({exc})") from exc
 

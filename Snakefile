@@ -1,0 +1,21 @@
+# physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
+# Stages: ingest -> keypoints -> ik -> smooth -> evaluate (later: kinfit, physfit, synthesis).
+import os
+
+configfile: os.path.join(workflow.basedir, "config.yaml")
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/ingest.smk"
+include: "workflow/rules/keypoints.smk"
+include: "workflow/rules/ik.smk"
+include: "workflow/rules/smooth.smk"
+include: "workflow/rules/evaluate.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        all_chunk_outputs("smooth.h5"),
+        all_chunk_outputs("metrics.tsv"),
+        all_dataset_tables(),

@@ -1,0 +1,61 @@
+# Input functions over the sample sheets, config validation, shared wildcard constraints.
+import sys
+
+from physmotion.config import ConfigError, load_schema, validate_config
+from physmotion.dag import build_chunk_table, enabled_datasets
+from physmotion.errors import InputError
+
+try:
+    validate_config(config, load_schema(os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml")))
+    CHUNKS = build_chunk_table(config)
+except InputError as exc:  # a one-line message naming the file/key and the fix
+    sys.exit(f"physmotion: {exc}")
+
+R = config["results"]
+CHUNK_DIR = R + "/{dataset}/{subject}/{sequence}/{chunk}"
+LOG_DIR = R + "/logs/{dataset}/{subject}/{sequence}/{chunk}"
+BENCH_DIR = R + "/benchmarks/{dataset}/{subject}/{sequence}/{chunk}"
+
+
+wildcard_constraints:
+    dataset="[A-Za-z0-9_]+",
+    subject="[A-Za-z0-9_]+",
+    sequence="[A-Za-z0-9_]+",
+    chunk="c[0-9]+",
+
+
+def chunk_row(wc):
+    return CHUNKS.loc[(wc.dataset, wc.subject, wc.sequence, wc.chunk)]
+
+
+def chunk_meta(wc):
+    """Sequence metadata every stage copies into its artifact."""
+    row = chunk_row(wc)
+    return {
+        "dataset": wc.dataset,
+        "subject": wc.subject,
+        "sequence": wc.sequence,
+        "chunk": wc.chunk,
+        "action": row["action"],
+        "split": row["split"],
+    }
+
+
+def all_chunk_outputs(name):
+    return [
+        f"{R}/{d}/{s}/{q}/{c}/{name}"
+        for d, s, q, c in CHUNKS[["dataset", "subject", "sequence", "chunk"]].itertuples(index=False)
+    ]
+
+
+def dataset_chunk_outputs(name):
+    def inner(wc):
+        sub = CHUNKS[CHUNKS["dataset"] == wc.dataset]
+        return [f"{R}/{wc.dataset}/{s}/{q}/{c}/{name}" for s, q, c in
+                sub[["subject", "sequence", "chunk"]].itertuples(index=False)]
+
+    return inner
+
+
+def all_dataset_tables():
+    return [f"{R}/{d}/tables/estimation.md" for d in enabled_datasets(config)]

@@ -1,0 +1,39 @@
+# Motion-bearing stages scored against the ingested ground truth; later stages append theirs.
+EVALUATED_STAGES = ["ik", "smooth"]
+
+
+rule evaluate:
+    """Estimation metrics of every motion-bearing stage of one chunk against ground truth."""
+    input:
+        gt=CHUNK_DIR + "/ingest.h5",
+        stages=expand(CHUNK_DIR + "/{stage}.h5", stage=EVALUATED_STAGES, allow_missing=True),
+    output:
+        CHUNK_DIR + "/metrics.tsv",
+    log:
+        LOG_DIR + "/evaluate.log",
+    benchmark:
+        BENCH_DIR + "/evaluate.tsv"
+    params:
+        options=lambda wc: {**chunk_meta(wc), "stages": EVALUATED_STAGES, "evaluate": config["evaluate"]},
+    threads: 1
+    script:
+        "../../scripts/evaluate.py"
+
+
+rule estimation_tables:
+    """Per-dataset tables: every metric per stage, per split and action, frame-weighted."""
+    input:
+        dataset_chunk_outputs("metrics.tsv"),
+    output:
+        tsv=R + "/{dataset}/tables/estimation.tsv",
+        md=R + "/{dataset}/tables/estimation.md",
+        chunks=R + "/{dataset}/tables/estimation_by_chunk.tsv",
+    log:
+        R + "/logs/{dataset}/estimation_tables.log",
+    benchmark:
+        R + "/benchmarks/{dataset}/estimation_tables.tsv"
+    params:
+        options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"]},
+    threads: 1
+    script:
+        "../../scripts/estimation_tables.py"

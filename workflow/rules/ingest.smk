@@ -1,0 +1,24 @@
+rule ingest:
+    """Parse one motion-capture file, retarget to the canonical skeleton, resample, cut a chunk."""
+    input:
+        motion=lambda wc: chunk_row(wc)["path"],
+    output:
+        CHUNK_DIR + "/ingest.h5",
+    log:
+        LOG_DIR + "/ingest.log",
+    benchmark:
+        BENCH_DIR + "/ingest.tsv"
+    params:
+        options=lambda wc: {
+            **chunk_meta(wc),
+            "skeleton_options": chunk_row(wc)["skeleton_options"],
+            "ingest": config["ingest"],
+            "fps": config["fps"],
+            "ground_offset_m": chunk_row(wc)["ground_offset_m"],
+            "chunk_start": int(chunk_row(wc)["start"]),
+            "chunk_stop": int(chunk_row(wc)["stop"]),
+            "min_frames": config["min_frames"],
+        },
+    threads: 1
+    script:
+        "../../scripts/ingest.py"

@@ -1,0 +1,102 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: physmotion workflow configuration (config.yaml and the overlays in config/)
+type: object
+additionalProperties: false
+required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, evaluate]
+properties:
+  results: {type: string, description: folder every artifact is written under}
+  fps: {type: number, exclusiveMinimum: 0, description: working frame rate}
+  chunk_frames: {type: integer, minimum: 1}
+  min_frames: {type: integer, minimum: 2}
+  torch_threads: {type: integer, minimum: 1, default: 1}
+
+  datasets:
+    type: object
+    minProperties: 1
+    propertyNames: {pattern: "^[A-Za-z0-9_]+$"}
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      required: [format, root, sheet]
+      properties:
+        format: {enum: [bvh], description: "bvh: motion capture (BVH, optionally .bvh.gz)"}
+        root: {type: string, description: folder the sheet's `file` column is relative to}
+        sheet: {type: string, description: "TSV sample sheet: subject, sequence, action, file, split"}
+        enabled: {type: boolean, default: true}
+        ground_offset_m: {type: number, default: 0.0}
+        skeleton: {type: string, description: default source-skeleton option set (sheet column `skeleton` overrides)}
+        skeletons:
+          type: object
+          minProperties: 1
+          additionalProperties:
+            type: object
+            additionalProperties: false
+            required: [joint_map]
+            properties:
+              joint_map:
+                description: a built-in map name (daz, cmu_mb, cmu_max) or an inline map
+                oneOf:
+                  - {type: string}
+                  - {type: object}
+              length_unit_m: {type: number, exclusiveMinimum: 0, default: 0.01}
+              up_axis: {enum: [y, z], default: y}
+              drop_first_frame: {type: boolean, default: false}
+
+  ingest:
+    type: object
+    additionalProperties: false
+    properties:
+      source_lowpass_hz: {type: number, exclusiveMinimum: 0}
+      stance_speed_mps: {type: number, exclusiveMinimum: 0}
+      ball_foot_offset:
+        type: object
+        additionalProperties: false
+        properties:
+          forward_m: {type: number}
+          down_m: {type: number}
+
+  keypoints:
+    type: object
+    additionalProperties: false
+    required: [backend, seed, camera, preset]
+    properties:
+      backend: {enum: [simulated]}
+      seed: {type: integer, minimum: 0}
+      camera:
+        type: object
+        additionalProperties: false
+        properties:
+          image_size:
+            type: array
+            items: {type: integer, minimum: 16}
+            minItems: 2
+            maxItems: 2
+          focal_px: {type: number, exclusiveMinimum: 0}
+          distance_m: {type: number, exclusiveMinimum: 0}
+          height_m: {type: number}
+          azimuth_deg: {type: number}
+      preset: {enum: [hmr, blazepose]}
+      noise:
+        type: object
+        description: overrides of the preset's noise parameters (names in docs/keypoints.md)
+        additionalProperties: {type: [number, boolean, array]}
+
+  ik:
+    type: object
+    additionalProperties: false
+    properties:
+      mean_bone_length_m: {type: [number, "null"], exclusiveMinimum: 0}
+
+  smooth:
+    type: object
+    additionalProperties: false
+    properties:
+      order: {type: integer, minimum: 1, maximum: 8}
+      cutoff_hz: {type: number, exclusiveMinimum: 0}
+
+  evaluate:
+    type: object
+    additionalProperties: false
+    properties:
+      contact_height_m: {type: number, exclusiveMinimum: 0}
+      contact_speed_mps: {type: number, exclusiveMinimum: 0}
