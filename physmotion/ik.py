@@ -10,14 +10,27 @@ the root orientation. Leaf joints (head, hands, balls of the feet) keep the refe
 or their parent's.
 
 All joints are vectorised over time.
+
+The IK *stage* (:func:`ik_from_keypoints`, :func:`make_ik_artifact`) turns one chunk's 2D/3D
+keypoints into this representation: world frame, the person's scale from the mean bone
+length (section 3.1), zero-twist rotations (section 3.2) and a root translation from the 2D
+reprojection. See docs/ik-and-smoothing.md.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
 import torch
 
 from physmotion import skeleton
-from physmotion.kinematics import local_from_global
+from physmotion.errors import InputError
+from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.kinematics import forward_kinematics_np, local_from_global
 from physmotion.rotations import (
     Tensor,
     kabsch,
@@ -97,3 +110,395 @@ def solve_local_rotations(
 def relative_rotation(a: Tensor, b: Tensor) -> Tensor:
     """Rotation ``a^-1 b``."""
     return quat_mul(quat_conj(a), b)
+
+
+# ---------------------------------------------------------------------------------------------
+# The IK stage: keypoints of one chunk -> an initial motion (paper sections 3.1-3.2).
+# ---------------------------------------------------------------------------------------------
+
+DEFAULT_MIN_CONFIDENCE = 0.3
+"""Keypoints (and bones whose two ends are) below this confidence are ignored by the fits."""
+
+DEFAULT_MIN_ROOT_KEYPOINTS = 4
+"""Fewest confident keypoints a frame needs for its own root-translation solve."""
+
+_BONE_PARENTS = np.array(skeleton.PARENTS[1:])
+METADATA_KEYS = ("dataset", "subject", "sequence", "action", "split", "chunk")
+_CAMERA_KEYS = ("camera/K", "camera/R", "camera/t", "camera/image_size")
+
+_LOG = logging.getLogger(__name__)
+
+
+def reference_mean_bone_length(ik_config: Mapping[str, Any] | None = None) -> float:
+    """The person's scale (paper 3.1): ``ik.mean_bone_length_m``, or the template body's."""
+    value = (ik_config or {}).get("mean_bone_length_m")
+    if value is None:
+        return float(skeleton.TEMPLATE_BONE_LENGTHS.mean())
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(
+            f"config ik.mean_bone_length_m must be a positive length in m, got {value}"
+        )
+    return value
+
+
+def estimate_bone_lengths(
+    joints: np.ndarray,
+    confidence: np.ndarray,
+    reference_mean: float,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    max_iterations: int = 20,
+    log: logging.Logger | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sequence body and per-frame scale from 3D keypoints known up to a per-frame scale.
+
+    Paper section 3.1: "the global scale of the person is approximated using the mean bone
+    length". A bone counts in a frame when both of its joints have confidence
+    ``>= min_confidence``. Vectorised over frames:
+
+    1. ``L_b`` = median over the bone's confident frames of its detected length ``l_tb``.
+    2. Alternate (at most ``max_iterations`` times, until the proportions stop changing):
+       per-frame scale ``s_t = sum_b w_tb L_b / sum_b w_tb l_tb`` (confidence weights ``w``
+       over the confident bones of frame t: a ratio of like-for-like bones), and
+       ``L_b`` = median over confident frames of ``s_t l_tb``. This removes the estimator's
+       per-frame scale jitter from the proportions, also for bones seen in only some frames
+       (a plain median of raw lengths mixes the scales of different frame subsets).
+
+    ``L`` is left/right symmetrised and rescaled so that its mean is ``reference_mean``; the
+    per-frame scale is then recomputed against that body.
+
+    Args:
+        joints: (T, 24, 3) joint positions up to a per-frame scale (any frame orientation).
+        confidence: (T, 24) keypoint confidences in [0, 1].
+        reference_mean: the body's mean bone length (m).
+
+    Returns:
+        bone_lengths (23,) in m and scale (T,): multiply frame t's keypoints by ``scale[t]``
+        to bring them to that body. Frames without a confident bone get the scale of their
+        neighbours (linear interpolation in time).
+    """
+    log = log or _LOG
+    lengths = skeleton.bone_lengths_from_joints(joints)  # (T, 23)
+    weight = np.minimum(confidence[:, 1:], confidence[:, _BONE_PARENTS])
+    ok = (weight >= min_confidence) & np.isfinite(lengths) & (lengths > 0)
+    never = ~ok.any(axis=0)
+    if never.any():
+        names = [skeleton.JOINT_NAMES[b + 1] for b in np.flatnonzero(never)]
+        log.warning(
+            "bones with no confident frame (confidence < %.2f); their length is the median "
+            "over all frames: %s",
+            min_confidence,
+            ", ".join(names),
+        )
+        ok[:, never] = np.isfinite(lengths[:, never])
+    weight = np.where(ok, np.maximum(weight, 1e-6), 0.0)
+
+    def masked_median(values: np.ndarray) -> np.ndarray:
+        return np.nanmedian(np.where(ok, values, np.nan), axis=0)
+
+    def frame_scale(body: np.ndarray, what: str | None) -> np.ndarray:
+        num = (weight * body).sum(axis=1)
+        den = (weight * np.where(ok, lengths, 0.0)).sum(axis=1)
+        good = den > 1e-12
+        return _interpolate_invalid(num / np.where(good, den, 1.0), good, what, log)
+
+    body = masked_median(lengths)
+    for _ in range(max_iterations):
+        refined = masked_median(frame_scale(body, None)[:, None] * lengths)
+        refined = refined * (body.mean() / refined.mean())  # fix the free overall scale
+        change = np.abs(refined - body).max() / body.mean()
+        body = refined
+        if change < 1e-12:
+            break
+    body = skeleton.symmetric_bone_lengths(body)
+    body = body * (reference_mean / body.mean())
+    return body, frame_scale(body, "per-frame scale: no confident bone")
+
+
+def solve_root_translation(
+    keypoints2d: np.ndarray,
+    joints_cam: np.ndarray,
+    confidence: np.ndarray,
+    K: np.ndarray,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    min_keypoints: int = DEFAULT_MIN_ROOT_KEYPOINTS,
+    refine_iterations: int = 2,
+    log: logging.Logger | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame pelvis positions ``t_c`` (T, 3) from 2D keypoints and root-relative 3D.
+
+    Minimises, per frame, the confidence-weighted reprojection error
+    ``sum_k c_k ||pi(K (X_k + t_c)) - u_k||^2`` of the root-relative camera-frame joints
+    ``X_k`` (paper 3.1: absolute root position from the 2D and 3D pose). Multiplying out the
+    pinhole division gives two linear equations per keypoint (DLT style), with
+    ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` and ``(X, Y, Z) = X_k``::
+
+        fx tx + s ty + (cx - u) tz = (u - cx) Z - fx X - s Y
+                fy ty + (cy - v) tz = (v - cy) Z - fy Y
+
+    whose residuals are pixel errors times the depth ``Z + tz``. The weighted normal equations
+    (3x3 per frame) are solved for all frames at once; ``refine_iterations`` re-solves divide
+    each equation by the previous depth estimate (relative to the pelvis's, clipped to
+    [0.5, 2]), so the minimised residual is the pixel error itself (exact data is recovered
+    exactly either way).
+
+    Keypoints with ``c < min_confidence`` get zero weight. Frames with fewer than
+    ``min_keypoints`` confident keypoints (or a singular system) take the linear interpolation
+    of their valid neighbours in time (held constant beyond the ends), with a warning.
+
+    Returns:
+        t_c (T, 3) and valid (T,) (False where interpolated).
+    """
+    log = log or _LOG
+    uv = np.asarray(keypoints2d, dtype=np.float64)
+    x = np.asarray(joints_cam, dtype=np.float64)
+    c = np.asarray(confidence, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    w = np.where((c >= min_confidence) & np.isfinite(uv).all(-1) & np.isfinite(x).all(-1), c, 0.0)
+    uv = np.nan_to_num(uv)
+    x = np.nan_to_num(x)
+    du, dv = uv[..., 0] - cx, uv[..., 1] - cy  # (T, K)
+    zero, one = np.zeros_like(du), np.ones_like(du)
+    # A (T, K, 2, 3), b (T, K, 2): two equations per keypoint.
+    a_mat = np.stack(
+        [np.stack([fx * one, s * one, -du], -1), np.stack([zero, fy * one, -dv], -1)], -2
+    )
+    b_vec = np.stack(
+        [du * x[..., 2] - fx * x[..., 0] - s * x[..., 1], dv * x[..., 2] - fy * x[..., 1]], -1
+    )
+    valid = (w > 0).sum(axis=1) >= min_keypoints
+    eq_w = w
+    t_c = np.zeros((uv.shape[0], 3))
+    for it in range(1 + max(0, refine_iterations)):
+        if it > 0:
+            # Reweight: linear residual / depth = pixel residual. Depths relative to the
+            # pelvis's (a per-frame constant does not change the minimiser), clipped to
+            # [0.5, 2] so that a keypoint estimated near or behind the camera cannot dominate.
+            tz = t_c[:, None, 2]
+            ratio = np.where(tz > 1e-6, (x[..., 2] + tz) / np.where(tz > 1e-6, tz, 1.0), 1.0)
+            eq_w = w / np.clip(ratio, 0.5, 2.0) ** 2
+        normal = np.einsum("tk,tkri,tkrj->tij", eq_w, a_mat, a_mat)
+        rhs = np.einsum("tk,tkri,tkr->ti", eq_w, a_mat, b_vec)
+        if it == 0:
+            cond = np.linalg.cond(np.where(valid[:, None, None], normal, np.eye(3)))
+            valid &= np.isfinite(cond) & (cond < 1e12)
+            if not valid.any():
+                raise InputError(
+                    f"root translation: no frame has {min_keypoints} keypoints with confidence "
+                    f">= {min_confidence} in a non-degenerate configuration"
+                )
+        normal = np.where(valid[:, None, None], normal, np.eye(3))
+        t_c = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    if not valid.all():
+        bad = np.flatnonzero(~valid)
+        log.warning(
+            "root translation: %d of %d frames have fewer than %d confident keypoints (or a "
+            "degenerate system); interpolated from neighbours (frames %s%s)",
+            bad.size,
+            valid.size,
+            min_keypoints,
+            ", ".join(map(str, bad[:10])),
+            ", ..." if bad.size > 10 else "",
+        )
+    t_c = np.stack([_interpolate_invalid(t_c[:, i], valid, None, log) for i in range(3)], -1)
+    return t_c, valid
+
+
+def _interpolate_invalid(
+    values: np.ndarray, valid: np.ndarray, what: str | None, log: logging.Logger
+) -> np.ndarray:
+    """Replace ``values[~valid]`` by linear interpolation in time of the valid ones."""
+    if valid.all():
+        return values
+    if not valid.any():
+        raise InputError(f"{what or 'values'}: no valid frame to interpolate from")
+    if what is not None:
+        log.warning("%s in %d of %d frames: interpolated", what, int((~valid).sum()), valid.size)
+    frames = np.arange(values.shape[0])
+    return np.interp(frames, frames[valid], values[valid])
+
+
+def ik_from_keypoints(
+    keypoints2d: np.ndarray,
+    keypoints3d: np.ndarray,
+    confidence: np.ndarray,
+    K: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    reference_mean_bone_length: float,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    min_root_keypoints: int = DEFAULT_MIN_ROOT_KEYPOINTS,
+    log: logging.Logger | None = None,
+) -> dict[str, np.ndarray]:
+    """Initial motion of one chunk from its 2D/3D keypoints (paper sections 3.1-3.2).
+
+    1. The camera-frame, pelvis-relative 3D keypoints are rotated to the world frame
+       (``R^T p``; ``R`` is world-to-camera).
+    2. The body: confidence-aware per-sequence median bone lengths, symmetrised, scaled to
+       ``reference_mean_bone_length`` (:func:`estimate_bone_lengths`); every frame's keypoints
+       are rescaled to it.
+    3. Rotations: analytical swing-twist IK with zero twist relative to the parent (section
+       3.2, :func:`solve_local_rotations`); the root orientation is the Kabsch fit to the
+       pelvis's children. The IK uses all 24 keypoints whatever their confidence (it needs
+       every position); confidence enters the body and root fits here and the kinematic fit
+       later.
+    4. Root translation: the camera-frame pelvis ``t_c`` from the 2D keypoints and the
+       rotated-to-camera joints of the fitted body (:func:`solve_root_translation`); world
+       root ``R^T (t_c - t)``.
+
+    Args:
+        keypoints2d: (T, 24, 2) pixels. keypoints3d: (T, 24, 3) camera frame, pelvis-relative,
+        up to a per-frame scale. confidence: (T, 24). K, R: (3, 3); t: (3,).
+
+    Returns:
+        dict of float64 arrays: ``root_pos`` (T, 3) m world, ``root_quat`` (T, 4),
+        ``local_quat`` (T, 23, 4), ``global_quat`` (T, 24, 4), ``bone_lengths`` (23,) m,
+        ``joints`` (T, 24, 3) m world (forward kinematics of the above), ``scale`` (T,) the
+        per-frame factor applied to ``keypoints3d``, ``keypoints3d_world`` (T, 24, 3) m the
+        rescaled world-frame pelvis-relative detections, ``root_cam`` (T, 3) m camera-frame
+        pelvis, ``root_valid`` (T,) bool (False where the root was interpolated).
+    """
+    log = log or _LOG
+    kp2d = np.asarray(keypoints2d, dtype=np.float64)
+    kp3d = np.asarray(keypoints3d, dtype=np.float64)
+    conf = np.asarray(confidence, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    n = kp3d.shape[0]
+    expect = {
+        "keypoints2d": (kp2d, (n, 24, 2)),
+        "keypoints3d": (kp3d, (n, 24, 3)),
+        "confidence": (conf, (n, 24)),
+    }
+    for name, (arr, shape) in expect.items():
+        if arr.shape != shape:
+            raise InputError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.isfinite(kp3d).all():
+        raise InputError("keypoints3d: contains NaN or inf (the IK needs every 3D keypoint)")
+
+    rel_world = (kp3d - kp3d[:, :1]) @ R  # rows: R^T p
+    bone_lengths, scale = estimate_bone_lengths(
+        rel_world, conf, reference_mean_bone_length, min_confidence, log=log
+    )
+    rel_world = rel_world * scale[:, None, None]
+
+    root_quat, local_quat = solve_local_rotations(
+        torch.as_tensor(rel_world), torch.as_tensor(bone_lengths)
+    )
+    root_quat_np = root_quat.numpy()
+    local_np = local_quat.numpy()
+    body_rel, _ = forward_kinematics_np(np.zeros((n, 3)), root_quat_np, local_np, bone_lengths)
+
+    root_cam, valid = solve_root_translation(
+        kp2d, body_rel @ R.T, conf, K, min_confidence, min_root_keypoints, log=log
+    )
+    root_pos = (root_cam - t) @ R  # rows: R^T (t_c - t)
+    joints, global_quat = forward_kinematics_np(root_pos, root_quat_np, local_np, bone_lengths)
+    return {
+        "root_pos": root_pos,
+        "root_quat": root_quat_np,
+        "local_quat": local_np,
+        "global_quat": global_quat,
+        "bone_lengths": bone_lengths,
+        "joints": joints,
+        "scale": scale,
+        "keypoints3d_world": rel_world,
+        "root_cam": root_cam,
+        "root_valid": valid,
+    }
+
+
+def make_ik_artifact(
+    keypoints_path: str | os.PathLike,
+    out_path: str | os.PathLike,
+    ik_config: Mapping[str, Any] | None = None,
+    fps: float | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    log: logging.Logger | None = None,
+) -> dict[str, np.ndarray]:
+    """The ``ik`` stage: ``keypoints.h5`` -> ``ik.h5`` (see :func:`ik_from_keypoints`).
+
+    Config keys (section ``ik``): ``mean_bone_length_m`` (null: the template body's mean bone
+    length), ``min_confidence`` (default :data:`DEFAULT_MIN_CONFIDENCE`). ``fps``: the
+    workflow's rate; the input artifact's own ``fps`` is authoritative (a mismatch is logged).
+    ``metadata`` adds to or overrides the sequence attributes copied from the input.
+    """
+    log = log or _LOG
+    cfg = dict(ik_config or {})
+    art = Artifact(keypoints_path)
+    in_fps = artifact_fps(art, fps, log)
+    min_conf = float(cfg.get("min_confidence", DEFAULT_MIN_CONFIDENCE))
+    if not 0.0 <= min_conf <= 1.0:
+        raise InputError(f"config ik.min_confidence must be in [0, 1], got {min_conf}")
+    camera = {name: art.read(name) for name in _CAMERA_KEYS}
+    result = ik_from_keypoints(
+        art.read("keypoints2d"),
+        art.read("keypoints3d"),
+        art.read("confidence"),
+        camera["camera/K"],
+        camera["camera/R"],
+        camera["camera/t"],
+        reference_mean_bone_length(cfg),
+        min_confidence=min_conf,
+        log=log,
+    )
+    log.info(
+        "ik: %d frames, mean bone length %.4f m, scale median %.3f, %d root frames interpolated",
+        result["joints"].shape[0],
+        result["bone_lengths"].mean(),
+        np.median(result["scale"]),
+        int((~result["root_valid"]).sum()),
+    )
+    datasets = {
+        "joints": (result["joints"], "m"),
+        "root_pos": (result["root_pos"], "m"),
+        "root_quat": (result["root_quat"], "1"),
+        "local_quat": (result["local_quat"], "1"),
+        "global_quat": (result["global_quat"], "1"),
+        "bone_lengths": (result["bone_lengths"], "m"),
+        "scale": (result["scale"], "1"),
+        "keypoints3d_world": (result["keypoints3d_world"], "m"),
+        "root_cam": (result["root_cam"], "m"),
+        "root_valid": (result["root_valid"], "bool"),
+    }
+    datasets.update(camera_datasets(art))
+    write_artifact(
+        out_path,
+        stage="ik",
+        fps=in_fps,
+        datasets=datasets,
+        config={**cfg, "min_confidence": min_conf},
+        inputs=[str(keypoints_path)],
+        attrs=sequence_attrs(art, metadata),
+    )
+    return result
+
+
+def sequence_attrs(art: Artifact, metadata: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The sequence metadata attributes of ``art`` (dataset, subject, ...), plus ``metadata``."""
+    attrs = {k: art.attrs[k] for k in METADATA_KEYS if k in art.attrs}
+    attrs.update({k: v for k, v in (metadata or {}).items() if v is not None})
+    return attrs
+
+
+def camera_datasets(art: Artifact) -> dict[str, tuple[np.ndarray, str]]:
+    """``camera/*`` datasets of ``art`` with their units, to copy into a downstream artifact."""
+    out = {}
+    for name in _CAMERA_KEYS:
+        if name in art:
+            out[name] = (art.read(name), art.units(name))
+    return out
+
+
+def artifact_fps(art: Artifact, fps: float | None, log: logging.Logger) -> float:
+    """The artifact's ``fps`` (authoritative); a different workflow ``fps`` is logged."""
+    in_fps = art.fps
+    if fps is not None and abs(float(fps) - in_fps) > 1e-9:
+        log.warning(
+            "%s: artifact fps %g differs from the workflow fps %g; using the artifact's",
+            art.path,
+            in_fps,
+            float(fps),
+        )
+    return in_fps
