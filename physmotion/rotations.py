@@ -198,7 +198,7 @@ def heading_yaw(q: Tensor, forward: tuple[float, float, float] = (0.0, -1.0, 0.0
     Zero for the rest heading; undefined only when the forward axis points straight up/down.
     """
     f = quat_rotate(q, torch.tensor(forward, dtype=q.dtype).expand(*q.shape[:-1], 3))
-    return torch.atan2(-f[..., 0], -f[..., 1])
+    return torch.atan2(f[..., 0], -f[..., 1])
 
 
 def split_yaw(q: Tensor) -> tuple[Tensor, Tensor]:
