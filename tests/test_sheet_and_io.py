@@ -36,7 +36,7 @@ def test_sheet_row_pointing_nowhere_names_line_and_file(tmp_path):
 
 def test_sheet_missing_column(tmp_path):
     p = _sheet(tmp_path, "s1\tw1\ta.bvh\ttrain\n", header="subject\tsequence\tfile\tsplit\n")
-    with pytest.raises(InputError, match="missing column.*action"):
+    with pytest.raises(InputError, match=r"missing column.*action"):
         read_sheet(p, tmp_path)
 
 
