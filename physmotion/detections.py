@@ -58,6 +58,7 @@ from physmotion.camera import (
     world_to_camera_direction,
 )
 from physmotion.errors import InputError
+from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
 
 _LOG = logging.getLogger(__name__)
 
@@ -67,7 +68,6 @@ BLAZEPOSE_MODEL_PATH = (
 )
 
 BACKENDS: tuple[str, ...] = ("simulated",)
-METADATA_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "action", "split", "chunk")
 
 _PARENTS = np.array(skeleton.PARENTS)
 _MIRROR = np.array(skeleton.MIRROR)
@@ -790,24 +790,14 @@ def make_keypoints_artifact(
     Returns:
         The output of :func:`simulate_detections` plus ``camera/*`` arrays.
     """
-    from physmotion.io.artifacts import Artifact, write_artifact
-
     log = log or _LOG
     cfg = KeypointsConfig.from_mapping(keypoints_config)
     params = noise_params(cfg.preset, cfg.noise)
     art = Artifact(ingest_path)
-    in_fps = art.fps
-    if fps is not None and abs(float(fps) - in_fps) > 1e-9:
-        log.warning(
-            "%s: artifact fps %g differs from the workflow fps %g; using the artifact's",
-            art.path,
-            in_fps,
-            float(fps),
-        )
+    in_fps = artifact_fps(art, fps, log)
     gt = {name: art.read(name) for name in ("joints", "root_pos", "root_quat")}
     camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)
-    attrs = {k: art.attrs[k] for k in METADATA_KEYS if k in art.attrs}
-    attrs.update({k: v for k, v in (metadata or {}).items() if v is not None})
+    attrs = sequence_attrs(art, metadata)
     rng_name = "/".join(str(attrs.get(k, "")) for k in ("dataset", "subject", "sequence", "chunk"))
     det = simulate_detections(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
     n_conf = float((det["confidence"] > 0).mean())

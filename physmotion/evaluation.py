@@ -8,10 +8,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from physmotion.io.artifacts import Artifact, ArtifactError
+from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
 from physmotion.metrics import METRIC_NAMES, estimation_metrics
-
-META_COLUMNS = ("dataset", "subject", "sequence", "action", "split", "chunk")
 
 
 def evaluate_chunk(gt_path: str | os.PathLike, stage_paths: Mapping[str, str]) -> pd.DataFrame:
@@ -29,7 +27,7 @@ def evaluate_chunk(gt_path: str | os.PathLike, stage_paths: Mapping[str, str]) -
             )
         if art.fps != gt.fps:
             raise ArtifactError(f"{path}: fps {art.fps} differs from the ground truth's {gt.fps}")
-        row = {k: gt.attrs.get(k, "") for k in META_COLUMNS}
+        row = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
         row.update(stage=stage, frames=joints.shape[0], fps=gt.fps)
         row.update(estimation_metrics(joints, gt_joints))
         rows.append(row)

@@ -29,15 +29,20 @@ import torch
 from scipy import signal
 
 from physmotion.errors import InputError
-from physmotion.ik import artifact_fps, camera_datasets, sequence_attrs
-from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.io.artifacts import (
+    Artifact,
+    artifact_fps,
+    camera_datasets,
+    sequence_attrs,
+    write_artifact,
+)
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.rotations import (
-    Tensor,
     quat_from_yaw,
     quat_make_continuous,
     quat_mul,
     quat_normalize,
+    split_yaw,
 )
 
 DEFAULT_ORDER = 4
@@ -101,23 +106,6 @@ def filter_quaternions(
     return quat_normalize(torch.as_tensor(filtered)).numpy()
 
 
-def split_heading(q: Tensor) -> tuple[Tensor, Tensor]:
-    """Split root rotations ``q = yaw(psi) * q_xy`` (paper 3.2's ``theta_root_yaw, _xy``).
-
-    ``psi`` (radians about +z, in (-pi, pi]) is the heading of the body's forward axis (rest
-    forward -y): the rotated forward is ``(sin psi, -cos psi, *)``. ``q_xy = yaw(-psi) q`` is
-    the remaining tilt, whose heading is zero. Undefined only when the forward axis is
-    vertical (lying face up or down).
-
-    (``rotations.split_yaw`` was meant to do this; its ``heading_yaw`` returns ``-psi``, so it
-    is not used here: see docs/ik-and-smoothing.md.)
-    """
-    w, x, y, z = q.unbind(-1)
-    # Forward f = -R[:, 1]: f_x = -2 (x y - w z), f_y = -(1 - 2 (x^2 + z^2)).
-    psi = torch.atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))
-    return psi, quat_mul(quat_from_yaw(-psi), q)
-
-
 def yaw_deltas(yaw: np.ndarray) -> np.ndarray:
     """Per-frame yaw offsets (section 3.2): ``[yaw_0, yaw_1 - yaw_0, ...]`` of unwrapped yaw.
 
@@ -139,7 +127,7 @@ def smooth_motion(
 
     * ``local_quat`` (T, 23, 4): :func:`filter_quaternions`.
     * ``root_pos`` (T, 3): :func:`butter_lowpass`.
-    * ``root_quat`` (T, 4): split ``q = yaw(psi) * q_xy`` (:func:`split_heading`, heading of
+    * ``root_quat`` (T, 4): split ``q = yaw(psi) * q_xy`` (``rotations.split_yaw``, heading of
       the body's forward axis); ``psi`` unwrapped and filtered, ``q_xy`` filtered as a
       quaternion; recomposed, then split again so that the stored pair is exactly consistent:
       ``root_quat = yaw(cumsum(yaw_delta)) * xy_quat`` with ``xy_quat`` of zero heading.
@@ -153,13 +141,13 @@ def smooth_motion(
     pos = butter_lowpass(root_pos, fps, cutoff_hz, order, axis=0)
     local = filter_quaternions(local_quat, fps, cutoff_hz, order)
 
-    yaw, q_xy = split_heading(torch.as_tensor(np.asarray(root_quat, dtype=np.float64)))
+    yaw, q_xy = split_yaw(torch.as_tensor(np.asarray(root_quat, dtype=np.float64)))
     yaw_f = butter_lowpass(np.unwrap(yaw.numpy()), fps, cutoff_hz, order)
     xy_f = torch.as_tensor(filter_quaternions(q_xy.numpy(), fps, cutoff_hz, order))
     root = quat_normalize(quat_mul(quat_from_yaw(torch.as_tensor(yaw_f)), xy_f))
     root = quat_make_continuous(root, dim=0)
     # Re-split: the filtered tilt may carry a tiny heading; fold it into the yaw.
-    yaw2, xy2 = split_heading(root)
+    yaw2, xy2 = split_yaw(root)
     yaw2 = yaw2.numpy()
     yaw2 = yaw_f + (yaw2 - yaw_f + np.pi) % (2.0 * np.pi) - np.pi
     return {

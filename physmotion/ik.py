@@ -29,7 +29,14 @@ import torch
 
 from physmotion import skeleton
 from physmotion.errors import InputError
-from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.io.artifacts import (
+    CAMERA_KEYS,
+    Artifact,
+    artifact_fps,
+    camera_datasets,
+    sequence_attrs,
+    write_artifact,
+)
 from physmotion.kinematics import forward_kinematics_np, local_from_global
 from physmotion.rotations import (
     Tensor,
@@ -123,8 +130,6 @@ DEFAULT_MIN_ROOT_KEYPOINTS = 4
 """Fewest confident keypoints a frame needs for its own root-translation solve."""
 
 _BONE_PARENTS = np.array(skeleton.PARENTS[1:])
-METADATA_KEYS = ("dataset", "subject", "sequence", "action", "split", "chunk")
-_CAMERA_KEYS = ("camera/K", "camera/R", "camera/t", "camera/image_size")
 
 _LOG = logging.getLogger(__name__)
 
@@ -431,7 +436,7 @@ def make_ik_artifact(
     min_conf = float(cfg.get("min_confidence", DEFAULT_MIN_CONFIDENCE))
     if not 0.0 <= min_conf <= 1.0:
         raise InputError(f"config ik.min_confidence must be in [0, 1], got {min_conf}")
-    camera = {name: art.read(name) for name in _CAMERA_KEYS}
+    camera = {name: art.read(name) for name in CAMERA_KEYS}
     result = ik_from_keypoints(
         art.read("keypoints2d"),
         art.read("keypoints3d"),
@@ -473,32 +478,3 @@ def make_ik_artifact(
         attrs=sequence_attrs(art, metadata),
     )
     return result
-
-
-def sequence_attrs(art: Artifact, metadata: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The sequence metadata attributes of ``art`` (dataset, subject, ...), plus ``metadata``."""
-    attrs = {k: art.attrs[k] for k in METADATA_KEYS if k in art.attrs}
-    attrs.update({k: v for k, v in (metadata or {}).items() if v is not None})
-    return attrs
-
-
-def camera_datasets(art: Artifact) -> dict[str, tuple[np.ndarray, str]]:
-    """``camera/*`` datasets of ``art`` with their units, to copy into a downstream artifact."""
-    out = {}
-    for name in _CAMERA_KEYS:
-        if name in art:
-            out[name] = (art.read(name), art.units(name))
-    return out
-
-
-def artifact_fps(art: Artifact, fps: float | None, log: logging.Logger) -> float:
-    """The artifact's ``fps`` (authoritative); a different workflow ``fps`` is logged."""
-    in_fps = art.fps
-    if fps is not None and abs(float(fps) - in_fps) > 1e-9:
-        log.warning(
-            "%s: artifact fps %g differs from the workflow fps %g; using the artifact's",
-            art.path,
-            in_fps,
-            float(fps),
-        )
-    return in_fps

@@ -24,7 +24,7 @@ import torch
 
 from physmotion import contacts
 from physmotion.errors import InputError
-from physmotion.io.artifacts import write_artifact
+from physmotion.io.artifacts import METADATA_KEYS, write_artifact
 from physmotion.io.bvh import frame_rate, read_bvh, read_bvh_header
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.resample import resample_motion, resample_signal, resampled_frame_count
@@ -160,7 +160,6 @@ INGEST_DATASETS = {
     "retarget_error": "m",
 }
 _PER_FRAME = ("joints", "root_pos", "root_quat", "local_quat", "global_quat", "source_joints")
-METADATA_KEYS = ("dataset", "subject", "sequence", "action", "split", "chunk")
 
 
 def write_ingest_chunk(

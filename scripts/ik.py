@@ -7,7 +7,8 @@
 import logging
 from typing import Any
 
-from physmotion.ik import METADATA_KEYS, make_ik_artifact
+from physmotion.ik import make_ik_artifact
+from physmotion.io.artifacts import METADATA_KEYS
 from physmotion.workflow import run_stage
 
 

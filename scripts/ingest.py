@@ -1,6 +1,7 @@
 """ingest: one motion-capture file -> one chunk of canonical-skeleton motion (ingest.h5)."""
 
-from physmotion.ingest import METADATA_KEYS, write_ingest_chunk
+from physmotion.ingest import write_ingest_chunk
+from physmotion.io.artifacts import METADATA_KEYS
 from physmotion.workflow import run_stage
 
 

@@ -5,7 +5,8 @@ metadata (dataset, subject, sequence, action, split, chunk), as
 ``workflow/rules/keypoints.smk`` passes them.
 """
 
-from physmotion.detections import METADATA_KEYS, make_keypoints_artifact
+from physmotion.detections import make_keypoints_artifact
+from physmotion.io.artifacts import METADATA_KEYS
 from physmotion.workflow import run_stage
 
 

@@ -8,7 +8,7 @@ import logging
 from typing import Any
 
 from physmotion.filtering import make_smooth_artifact
-from physmotion.ik import METADATA_KEYS
+from physmotion.io.artifacts import METADATA_KEYS
 from physmotion.workflow import run_stage
 
 

@@ -11,10 +11,9 @@ from physmotion.filtering import (
     butter_lowpass,
     filter_quaternions,
     smooth_motion,
-    split_heading,
     yaw_deltas,
 )
-from physmotion.rotations import quat_exp, quat_from_yaw, quat_mul, quat_rotate
+from physmotion.rotations import quat_exp, quat_from_yaw, quat_mul, quat_rotate, split_yaw
 
 FPS = 50.0
 
@@ -78,7 +77,7 @@ def _turning_root(frames: int = 400, turns: float = 3.0):
 
 def test_split_heading_recovers_yaw_and_a_zero_heading_tilt():
     yaw, root = _turning_root(50, turns=0.9)
-    psi, tilt = split_heading(torch.as_tensor(root))
+    psi, tilt = split_yaw(torch.as_tensor(root))
     wrapped = (yaw + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(psi.numpy() - wrapped).max() < 1e-12
     forward = quat_rotate(tilt, torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64).expand(50, 3))
@@ -89,7 +88,7 @@ def test_split_heading_recovers_yaw_and_a_zero_heading_tilt():
 
 def test_yaw_deltas_accumulate_to_unwrapped_yaw_over_several_turns():
     yaw, root = _turning_root()
-    wrapped, _ = split_heading(torch.as_tensor(root))
+    wrapped, _ = split_yaw(torch.as_tensor(root))
     deltas = yaw_deltas(wrapped.numpy())
     assert np.abs(np.diff(wrapped.numpy())).max() > 6.0  # the raw heading jumps by 2 pi
     assert np.abs(np.cumsum(deltas) - yaw).max() < 1e-9
@@ -105,7 +104,7 @@ def test_yaw_deltas_accumulate_to_unwrapped_yaw_over_several_turns():
     assert _same_rotation(recomposed, out["root_quat"]) < 1e-10
     assert _same_rotation(out["root_quat"], root) < 1e-3
     # The stored tilt has zero heading.
-    assert np.abs(split_heading(torch.as_tensor(out["xy_quat"]))[0].numpy()).max() < 1e-9
+    assert np.abs(split_yaw(torch.as_tensor(out["xy_quat"]))[0].numpy()).max() < 1e-9
 
 
 def test_smoothing_constant_motion_returns_it_unchanged():

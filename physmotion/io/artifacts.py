@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -18,6 +19,10 @@ import numpy as np
 
 from physmotion import __version__, skeleton
 from physmotion.io.atomic import atomic_path
+
+METADATA_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "action", "split", "chunk")
+"""Sequence metadata every per-chunk artifact carries as root attributes."""
+CAMERA_KEYS: tuple[str, ...] = ("camera/K", "camera/R", "camera/t", "camera/image_size")
 
 
 class ArtifactError(ValueError):
@@ -45,7 +50,7 @@ def write_artifact(
 
     Args:
         datasets: name -> (array, units). Names may contain ``/`` for groups. Float arrays are
-            stored as float32 unless they are float64 already and listed in ``keep_float64``.
+            stored as float32 unless they are float64 already and listed in ``float64``.
         config: the stage's own settings (stored as JSON).
         attrs: extra root attributes (sequence metadata).
     """
@@ -128,3 +133,32 @@ def _decode(v: Any) -> Any:
     if isinstance(v, np.generic):
         return v.item()
     return v
+
+
+def sequence_attrs(art: Artifact, metadata: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The sequence metadata attributes of ``art`` (dataset, subject, ...), plus ``metadata``."""
+    attrs = {k: art.attrs[k] for k in METADATA_KEYS if k in art.attrs}
+    attrs.update({k: v for k, v in (metadata or {}).items() if v is not None})
+    return attrs
+
+
+def camera_datasets(art: Artifact) -> dict[str, tuple[np.ndarray, str]]:
+    """``camera/*`` datasets of ``art`` with their units, to copy into a downstream artifact."""
+    out = {}
+    for name in CAMERA_KEYS:
+        if name in art:
+            out[name] = (art.read(name), art.units(name))
+    return out
+
+
+def artifact_fps(art: Artifact, fps: float | None, log: logging.Logger) -> float:
+    """The artifact's ``fps`` (authoritative); a different workflow ``fps`` is logged."""
+    in_fps = art.fps
+    if fps is not None and abs(float(fps) - in_fps) > 1e-9:
+        log.warning(
+            "%s: artifact fps %g differs from the workflow fps %g; using the artifact's",
+            art.path,
+            in_fps,
+            float(fps),
+        )
+    return in_fps
