@@ -54,6 +54,7 @@ keypoints:
 
 ik:
   mean_bone_length_m: null    # the person's scale; null = the template body's mean bone length
+  min_confidence: 0.3         # keypoints below this are ignored by the scale and root fits
 
 smooth:
   order: 4

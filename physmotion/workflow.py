@@ -18,6 +18,10 @@ def run_stage(snakemake: Any, main: Callable[[Any, logging.Logger], None]) -> No
     """
     log = logging.getLogger(f"physmotion.{snakemake.rule}")
     log.setLevel(logging.INFO)
+    log.propagate = False
+    for old in list(log.handlers):  # a second call in one process must not log twice
+        log.removeHandler(old)
+        old.close()
     fmt = logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s")
     handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
     if len(snakemake.log) > 0:

@@ -3,10 +3,12 @@ import sys
 
 from physmotion.config import ConfigError, load_schema, validate_config
 from physmotion.dag import build_chunk_table, enabled_datasets
+from physmotion.detections import noise_params
 from physmotion.errors import InputError
 
 try:
     validate_config(config, load_schema(os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml")))
+    noise_params(config["keypoints"]["preset"], config["keypoints"].get("noise", {}))
     CHUNKS = build_chunk_table(config)
 except InputError as exc:  # a one-line message naming the file/key and the fix
     sys.exit(f"physmotion: {exc}")

@@ -86,6 +86,7 @@ properties:
     additionalProperties: false
     properties:
       mean_bone_length_m: {type: [number, "null"], exclusiveMinimum: 0}
+      min_confidence: {type: number, minimum: 0, maximum: 1}
 
   smooth:
     type: object
