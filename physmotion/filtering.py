@@ -33,6 +33,7 @@ from physmotion.io.artifacts import (
     Artifact,
     artifact_fps,
     camera_datasets,
+    motion_datasets,
     sequence_attrs,
     write_artifact,
 )
@@ -199,12 +200,9 @@ def make_smooth_artifact(
         in_fps,
     )
     datasets = {
-        "joints": (joints, "m"),
-        "root_pos": (out["root_pos"], "m"),
-        "root_quat": (out["root_quat"], "1"),
-        "local_quat": (out["local_quat"], "1"),
-        "global_quat": (global_quat, "1"),
-        "bone_lengths": (bone_lengths, "m"),
+        **motion_datasets(
+            {**out, "joints": joints, "global_quat": global_quat, "bone_lengths": bone_lengths}
+        ),
         "root/yaw_delta": (out["yaw_delta"], "rad"),
         "root/xy_quat": (out["xy_quat"], "1"),
     }

@@ -34,6 +34,7 @@ from physmotion.io.artifacts import (
     Artifact,
     artifact_fps,
     camera_datasets,
+    motion_datasets,
     sequence_attrs,
     write_artifact,
 )
@@ -456,12 +457,7 @@ def make_ik_artifact(
         int((~result["root_valid"]).sum()),
     )
     datasets = {
-        "joints": (result["joints"], "m"),
-        "root_pos": (result["root_pos"], "m"),
-        "root_quat": (result["root_quat"], "1"),
-        "local_quat": (result["local_quat"], "1"),
-        "global_quat": (result["global_quat"], "1"),
-        "bone_lengths": (result["bone_lengths"], "m"),
+        **motion_datasets(result),
         "scale": (result["scale"], "1"),
         "keypoints3d_world": (result["keypoints3d_world"], "m"),
         "root_cam": (result["root_cam"], "m"),

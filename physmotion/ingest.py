@@ -24,7 +24,7 @@ import torch
 
 from physmotion import contacts
 from physmotion.errors import InputError
-from physmotion.io.artifacts import METADATA_KEYS, write_artifact
+from physmotion.io.artifacts import METADATA_KEYS, MOTION_UNITS, write_artifact
 from physmotion.io.bvh import frame_rate, read_bvh, read_bvh_header
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.resample import resample_motion, resample_signal, resampled_frame_count
@@ -150,12 +150,7 @@ def ingest_sequence(
 
 # Arrays of the ingest artifact: name -> units.
 INGEST_DATASETS = {
-    "joints": "m",
-    "root_pos": "m",
-    "root_quat": "quaternion wxyz",
-    "local_quat": "quaternion wxyz",
-    "global_quat": "quaternion wxyz",
-    "bone_lengths": "m",
+    **MOTION_UNITS,
     "source_joints": "m",
     "retarget_error": "m",
 }

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from conftest import bundled_skeleton_options, default_config
 
 from physmotion import contacts, skeleton
 from physmotion.errors import InputError
@@ -23,26 +24,8 @@ FILES = {
     "cmu_mb": RES / "mb_120fps" / "07_01.bvh.gz",
     "cmu_max": RES / "max_120fps" / "131_01.bvh.gz",
 }
-SKELETONS = {
-    "daz": {"joint_map": "daz", "length_unit_m": 0.01, "up_axis": "y", "drop_first_frame": True},
-    "cmu_mb": {
-        "joint_map": "cmu_mb",
-        "length_unit_m": 0.056444,
-        "up_axis": "y",
-        "drop_first_frame": True,
-    },
-    "cmu_max": {
-        "joint_map": "cmu_max",
-        "length_unit_m": 0.056444,
-        "up_axis": "y",
-        "drop_first_frame": False,
-    },
-}
-INGEST = {
-    "source_lowpass_hz": 12.0,
-    "stance_speed_mps": 0.2,
-    "ball_foot_offset": {"forward_m": 0.13, "down_m": 0.05},
-}
+SKELETONS = bundled_skeleton_options()
+INGEST = default_config()["ingest"]
 META = {
     "dataset": "cmu",
     "subject": "s1",

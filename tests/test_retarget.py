@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import bundled_skeleton_options
 from scipy.spatial.transform import Rotation
 
 from physmotion import contacts, skeleton
@@ -26,21 +27,7 @@ FILES = {
     "cmu_mb": RES / "mb_120fps" / "09_11.bvh.gz",
     "cmu_max": RES / "max_120fps" / "131_01.bvh.gz",
 }
-OPTIONS = {
-    "daz": {"joint_map": "daz", "length_unit_m": 0.01, "up_axis": "y", "drop_first_frame": True},
-    "cmu_mb": {
-        "joint_map": "cmu_mb",
-        "length_unit_m": 0.056444,
-        "up_axis": "y",
-        "drop_first_frame": True,
-    },
-    "cmu_max": {
-        "joint_map": "cmu_max",
-        "length_unit_m": 0.056444,
-        "up_axis": "y",
-        "drop_first_frame": False,
-    },
-}
+OPTIONS = bundled_skeleton_options()
 INGEST = {"ball_foot_offset": {"forward_m": 0.13, "down_m": 0.05}}
 
 

@@ -24,6 +24,21 @@ METADATA_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "action", "s
 """Sequence metadata every per-chunk artifact carries as root attributes."""
 CAMERA_KEYS: tuple[str, ...] = ("camera/K", "camera/R", "camera/t", "camera/image_size")
 
+MOTION_UNITS: dict[str, str] = {
+    "joints": "m",
+    "root_pos": "m",
+    "root_quat": "quaternion wxyz",
+    "local_quat": "quaternion wxyz",
+    "global_quat": "quaternion wxyz",
+    "bone_lengths": "m",
+}
+"""The motion datasets every motion-bearing stage writes (SPEC.md), with their units."""
+
+
+def motion_datasets(motion: Mapping[str, np.ndarray]) -> dict[str, tuple[np.ndarray, str]]:
+    """``write_artifact`` entries for the motion arrays of ``motion`` (all of MOTION_UNITS)."""
+    return {name: (motion[name], units) for name, units in MOTION_UNITS.items()}
+
 
 class ArtifactError(ValueError):
     """An artifact is missing, corrupt or lacks a field; the message names file and field."""
