@@ -1,5 +1,6 @@
 # physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
-# Stages: ingest -> keypoints -> ik -> smooth -> evaluate (later: kinfit, physfit, synthesis).
+# Stages: ingest -> keypoints -> ik -> smooth -> evaluate (later: kinfit, physfit, synthesis);
+# fitted resources: shape_space (train subjects' skeletons).
 import os
 
 configfile: os.path.join(workflow.basedir, "config.yaml")
@@ -11,6 +12,7 @@ include: "workflow/rules/keypoints.smk"
 include: "workflow/rules/ik.smk"
 include: "workflow/rules/smooth.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/shape_space.smk"
 
 
 rule all:
@@ -19,3 +21,4 @@ rule all:
         all_chunk_outputs("smooth.h5"),
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
+        SHAPE_SPACE,

@@ -60,6 +60,12 @@ smooth:
   order: 4
   cutoff_hz: 6.0
 
+shape_space:                  # linear shape space of bone lengths (docs/body-model.md), results/priors/shape_space.h5
+  datasets: [cmu]             # fitted on the train subjects of these datasets (the shared Daz avatar counts once)
+  components: 4               # size + principal directions; capped at 1 + (distinct skeletons - 1)
+  size_prior_std: 0.06        # floor of the size coefficient's prior std (log scale; ~6 % of stature)
+  dedupe_tol_m: 0.0001        # skeletons whose bone lengths agree this closely are one skeleton
+
 evaluate:
   contact_height_m: 0.03
   contact_speed_mps: 0.2

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: physmotion workflow configuration (config.yaml and the overlays in config/)
 type: object
 additionalProperties: false
-required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, evaluate]
+required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, evaluate]
 properties:
   results: {type: string, description: folder every artifact is written under}
   fps: {type: number, exclusiveMinimum: 0, description: working frame rate}
@@ -94,6 +94,20 @@ properties:
     properties:
       order: {type: integer, minimum: 1, maximum: 8}
       cutoff_hz: {type: number, exclusiveMinimum: 0}
+
+  shape_space:
+    type: object
+    additionalProperties: false
+    required: [datasets, components]
+    properties:
+      datasets:
+        type: array
+        minItems: 1
+        items: {type: string, pattern: "^[A-Za-z0-9_]+$"}
+        description: fit on the train subjects of these datasets (all disabled -> the enabled ones)
+      components: {type: integer, minimum: 1, description: "size + principal directions (capped by the data)"}
+      size_prior_std: {type: number, exclusiveMinimum: 0, default: 0.06}
+      dedupe_tol_m: {type: number, minimum: 0, default: 0.0001}
 
   evaluate:
     type: object

@@ -1,0 +1,65 @@
+"""shape_space: ingest.h5 of the train sequences -> priors/shape_space.h5.
+
+A symmetric linear shape space of bone lengths (physmotion/shape.py; SPEC "Skeleton and body";
+the paper's SMPL ``beta``, section 3.3 and supplementary B). ``snakemake.params.options``: the
+``shape_space`` config section, the datasets it was fitted on and ``fps``, as
+``workflow/rules/shape_space.smk`` passes them.
+"""
+
+import logging
+from typing import Any
+
+from physmotion.shape import (
+    DEDUPE_TOL_M,
+    SIZE_PRIOR_STD,
+    fit_shape_space,
+    read_training_skeletons,
+)
+from physmotion.skeleton import JOINT_NAMES
+from physmotion.workflow import run_stage
+
+
+def main(snakemake: Any, log: logging.Logger) -> None:
+    opts = snakemake.params.options
+    cfg = opts["shape_space"]
+    vectors, names = read_training_skeletons(list(snakemake.input))
+    space = fit_shape_space(
+        vectors,
+        n_components=int(cfg["components"]),
+        names=names,
+        size_prior_std=float(cfg.get("size_prior_std", SIZE_PRIOR_STD)),
+        dedupe_tol=float(cfg.get("dedupe_tol_m", DEDUPE_TOL_M)),
+    )
+    log.info(
+        "%d train sequences of %s -> %d distinct skeletons: %s",
+        len(vectors),
+        ", ".join(opts["datasets"]),
+        len(space.names),
+        "; ".join(space.names),
+    )
+    if space.n_components < int(cfg["components"]):
+        log.info(
+            "%d components requested, %d supported by %d distinct skeletons (size + rank of "
+            "the size-normalised residuals)",
+            int(cfg["components"]),
+            space.n_components,
+            len(space.names),
+        )
+    for name, std, row in zip(space.component_names(), space.prior_std, space.basis, strict=True):
+        top = sorted(range(len(row)), key=lambda b: -abs(row[b]))[:4]
+        log.info(
+            "component %s: prior std %.4f; largest entries (bone: log-length) %s",
+            name,
+            std,
+            ", ".join(f"{JOINT_NAMES[b + 1]}: {row[b]:+.3f}" for b in top),
+        )
+    space.save(
+        snakemake.output[0],
+        config={**cfg, "fitted_on": opts["datasets"]},
+        inputs=[str(p) for p in snakemake.input],
+        fps=float(opts["fps"]),
+    )
+    log.info("mean body bone lengths sum %.3f m -> %s", space.mean.sum(), snakemake.output[0])
+
+
+run_stage(snakemake, main)
