@@ -1,6 +1,6 @@
 # physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
 # Stages: ingest -> keypoints -> ik -> smooth -> evaluate (later: kinfit, physfit, synthesis);
-# fitted resources: shape_space (train subjects' skeletons).
+# fitted resources: shape_space (train subjects' skeletons), pose_prior (their rotations).
 import os
 
 configfile: os.path.join(workflow.basedir, "config.yaml")
@@ -13,6 +13,7 @@ include: "workflow/rules/ik.smk"
 include: "workflow/rules/smooth.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/shape_space.smk"
+include: "workflow/rules/pose_prior.smk"
 
 
 rule all:
@@ -22,3 +23,4 @@ rule all:
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
         SHAPE_SPACE,
+        POSE_PRIOR,

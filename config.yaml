@@ -66,6 +66,14 @@ shape_space:                  # linear shape space of bone lengths (docs/body-mo
   size_prior_std: 0.06        # floor of the size coefficient's prior std (log scale; ~6 % of stature)
   dedupe_tol_m: 0.0001        # skeletons whose bone lengths agree this closely are one skeleton
 
+pose_prior:                   # GMM over joint rotations (docs/splines-and-prior.md), results/priors/pose_prior.h5
+  datasets: [cmu]             # fitted on the train subjects' ground truth of these datasets
+  components: 8
+  reg_covar: 0.05             # covariance floor (rad^2), chosen by leave-one-subject-out CV on train
+  seed: 0
+  mirror: true                # add left/right mirrored poses
+  every: 1                    # frame subsampling
+
 evaluate:
   contact_height_m: 0.03
   contact_speed_mps: 0.2

@@ -61,3 +61,41 @@ def dataset_chunk_outputs(name):
 
 def all_dataset_tables():
     return [f"{R}/{d}/tables/estimation.md" for d in enabled_datasets(config)]
+
+
+def prior_datasets(section):
+    """The datasets a fitted prior (config section `section`) learns from: its `datasets` that
+    are enabled; if none is, every enabled dataset (with a warning)."""
+    wanted = list(config[section]["datasets"])
+    unknown = [d for d in wanted if d not in config["datasets"]]
+    if unknown:
+        sys.exit(
+            f"physmotion: config: {section}.datasets names {', '.join(unknown)}, not a dataset "
+            f"under `datasets` (defined: {', '.join(sorted(config['datasets']))})"
+        )
+    enabled = list(enabled_datasets(config))
+    chosen = [d for d in wanted if d in enabled]
+    if not chosen:
+        chosen = enabled
+        print(
+            f"physmotion: {section}.datasets ({', '.join(wanted)}) are all disabled; fitting "
+            f"{section} on the train subjects of {', '.join(chosen)} instead",
+            file=sys.stderr,
+        )
+    return chosen
+
+
+def train_ingest_inputs(datasets, section, first_chunk_only=False):
+    """ingest.h5 of the train chunks of `datasets` (only chunk c00 of each sequence if asked)."""
+    rows = CHUNKS[CHUNKS["dataset"].isin(datasets) & (CHUNKS["split"] == "train")]
+    if first_chunk_only:
+        rows = rows[rows["chunk"] == "c00"]
+    if rows.empty:
+        sys.exit(
+            f"physmotion: config: no train sequence in {', '.join(datasets)} to fit {section} on: "
+            f"mark some sheet rows `split = train` or change {section}.datasets"
+        )
+    return [
+        f"{R}/{d}/{s}/{q}/{c}/ingest.h5"
+        for d, s, q, c in rows[["dataset", "subject", "sequence", "chunk"]].itertuples(index=False)
+    ]

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: physmotion workflow configuration (config.yaml and the overlays in config/)
 type: object
 additionalProperties: false
-required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, evaluate]
+required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, pose_prior, evaluate]
 properties:
   results: {type: string, description: folder every artifact is written under}
   fps: {type: number, exclusiveMinimum: 0, description: working frame rate}
@@ -108,6 +108,26 @@ properties:
       components: {type: integer, minimum: 1, description: "size + principal directions (capped by the data)"}
       size_prior_std: {type: number, exclusiveMinimum: 0, default: 0.06}
       dedupe_tol_m: {type: number, minimum: 0, default: 0.0001}
+
+  pose_prior:
+    type: object
+    additionalProperties: false
+    required: [datasets, components]
+    properties:
+      datasets:
+        type: array
+        minItems: 1
+        items: {type: string, pattern: "^[A-Za-z0-9_]+$"}
+      components: {type: integer, minimum: 1}
+      reg_covar: {type: number, exclusiveMinimum: 0}
+      seed: {type: integer, minimum: 0}
+      mirror: {type: boolean}
+      joints:
+        type: [array, "null"]
+        items: {type: integer, minimum: 1, maximum: 23}
+      every: {type: integer, minimum: 1}
+      max_iter: {type: integer, minimum: 1}
+      tol: {type: number, exclusiveMinimum: 0}
 
   evaluate:
     type: object
