@@ -24,3 +24,4 @@ dependencies:
       - jsonschema==4.26.0
       - pytest==9.2.0
       - ruff==0.17.5
+      - pin==4.1.0
