@@ -1,5 +1,5 @@
 # physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
-# Stages: ingest -> keypoints -> ik -> smooth -> evaluate (later: kinfit, physfit, synthesis);
+# Stages: ingest -> keypoints -> ik -> smooth -> kinfit -> evaluate (later: physfit, synthesis);
 # fitted resources: shape_space (train subjects' skeletons), pose_prior (their rotations).
 import os
 
@@ -14,12 +14,14 @@ include: "workflow/rules/smooth.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/shape_space.smk"
 include: "workflow/rules/pose_prior.smk"
+include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their paths)
 
 
 rule all:
     default_target: True
     input:
         all_chunk_outputs("smooth.h5"),
+        all_chunk_outputs("kinfit.h5"),
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
         SHAPE_SPACE,

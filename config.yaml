@@ -74,6 +74,31 @@ pose_prior:                   # GMM over joint rotations (docs/splines-and-prior
   mirror: true                # add left/right mirrored poses
   every: 1                    # frame subsampling
 
+kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, shape, scale by L-BFGS (float64)
+  iterations: 250             # L-BFGS iterations (paper 250); the tolerances may stop it earlier
+  history_size: 100
+  lr: 1.0
+  tolerance_grad: 1.0e-7      # torch's defaults
+  tolerance_change: 1.0e-9
+  knot_every: 8               # frames between spline knots
+  base: spline                # offsets from the least-squares spline of the smoothed motion (spline | smooth)
+  beta_init: detections       # initial shape from the 3D detections' bone lengths (detections | zero)
+  beta_init_max_std: 3.0
+  beta_prior_center: detections   # shape prior centred on that body (detections | mean)
+  min_confidence: 0.3         # keypoints below this confidence are ignored
+  sigma_px: 100.0             # Geman-McClure scale of the 2D term
+  gmm_approximation: exact
+  progress: true              # tqdm bar with the loss on stderr
+  log_every: 50
+  weights:                    # SI units (docs/losses.md); Table 6 values except where tuned on train (docs/kinfit.md)
+    w_2d: 1.0e-3
+    w_3d: 0.5
+    w_scale: 1.0e-3
+    w_beta: 0.5               # Table 6: 5e-3; here the prior is centred on the detected body
+    w_gmm: 2.5e-3
+    w_pacc: 1.0e-3            # Table 6: 0.15 (with SI accelerations it dominates and shrinks the body)
+    w_thetaacc: 1.0e-4
+
 evaluate:
   contact_height_m: 0.03
   contact_speed_mps: 0.2

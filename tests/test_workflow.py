@@ -14,7 +14,7 @@ from physmotion.io.artifacts import Artifact
 from physmotion.kinematics import forward_kinematics_np
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("ingest", "keypoints", "ik", "smooth")
+STAGES = ("ingest", "keypoints", "ik", "smooth", "kinfit")
 pytestmark = pytest.mark.workflow
 
 
@@ -52,6 +52,7 @@ def _overlay(tmp: Path, seed: int, sheet_rows: list[str], name: str = "tiny.yaml
             },
         },
         "keypoints": {"seed": seed},
+        "kinfit": {"iterations": 20, "progress": False},  # a short fit keeps the test quick
     }
     path = tmp / name
     path.write_text(yaml.safe_dump(cfg))
@@ -95,6 +96,10 @@ def test_every_chunk_gets_every_artifact(tiny_run):
             assert (res / c / f"{stage}.h5").is_file(), f"{c}/{stage}.h5"
         assert (res / c / "metrics.tsv").is_file()
     assert (res / "tables/estimation.md").is_file()
+    assert "| kinfit |" in (res / "tables/estimation.md").read_text()
+    fit = Artifact(res / "s16/16_35/c00/kinfit.h5")
+    assert 0 < fit.attrs["iterations"] <= 20 and fit.attrs["evaluations"] >= fit.attrs["iterations"]
+    assert fit.read("loss/total").shape == (fit.attrs["iterations"] + 1,)
     first, second = (Artifact(res / "s02/02_01" / c / "ingest.h5") for c in ("c00", "c01"))
     assert abs(first.attrs["frames"] - second.attrs["frames"]) <= 1
     # Ground truth is forward kinematics of the stored rotations.
@@ -118,8 +123,10 @@ def test_changing_the_noise_seed_reruns_exactly_keypoints_and_downstream(tiny_ru
     proc = _snakemake(tmp, "--configfile", str(overlay), "--dry-run")
     assert proc.returncode == 0, proc.stderr[-3000:]
     counts = _job_counts(proc.stdout + proc.stderr)
-    assert counts.get("keypoints") == 3 and counts.get("ik") == 3 and counts.get("smooth") == 3
-    assert "ingest" not in counts
+    for rule in ("keypoints", "ik", "smooth", "kinfit", "evaluate"):
+        assert counts.get(rule) == 3, (rule, counts)
+    for rule in ("ingest", "shape_space", "pose_prior"):
+        assert rule not in counts, (rule, counts)
 
 
 def test_bad_sheet_row_stops_before_any_job(tmp_path):

@@ -1,5 +1,5 @@
 # Motion-bearing stages scored against the ingested ground truth; later stages append theirs.
-EVALUATED_STAGES = ["ik", "smooth"]
+EVALUATED_STAGES = ["ik", "smooth", "kinfit"]
 
 
 rule evaluate:

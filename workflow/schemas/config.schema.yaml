@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: physmotion workflow configuration (config.yaml and the overlays in config/)
 type: object
 additionalProperties: false
-required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, pose_prior, evaluate]
+required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, pose_prior, kinfit, evaluate]
 properties:
   results: {type: string, description: folder every artifact is written under}
   fps: {type: number, exclusiveMinimum: 0, description: working frame rate}
@@ -128,6 +128,39 @@ properties:
       every: {type: integer, minimum: 1}
       max_iter: {type: integer, minimum: 1}
       tol: {type: number, exclusiveMinimum: 0}
+
+  kinfit:
+    type: object
+    additionalProperties: false
+    description: kinematic fit (docs/kinfit.md); every key has a default in physmotion.kinfit.DEFAULT_CONFIG
+    properties:
+      iterations: {type: integer, minimum: 0, description: "L-BFGS iterations (paper: 250); fewer if a tolerance stops it"}
+      history_size: {type: integer, minimum: 1, description: L-BFGS memory}
+      lr: {type: number, exclusiveMinimum: 0, description: L-BFGS base step}
+      tolerance_grad: {type: number, minimum: 0, description: stop when the gradient's max-norm is at most this}
+      tolerance_change: {type: number, minimum: 0, description: stop when the loss change or the step is below this}
+      knot_every: {type: integer, minimum: 1, description: frames between spline knots}
+      base: {enum: [smooth, spline], description: "offsets from the smoothed motion, or from its least-squares spline"}
+      beta_init: {enum: [detections, zero], description: "initial shape: the 3D detections' bone lengths, or the mean body"}
+      beta_init_max_std: {type: number, minimum: 0, description: initial beta clipped to this many prior std}
+      beta_prior_center: {enum: [detections, mean], description: "centre of the shape prior: the initial (detected) body, or the mean body"}
+      min_confidence: {type: number, minimum: 0, maximum: 1, description: keypoints below this confidence are ignored}
+      sigma_px: {type: number, exclusiveMinimum: 0, description: Geman-McClure scale of the 2D loss (px)}
+      gmm_approximation: {enum: [exact, max], description: "pose prior: exact mixture, or the best component (SMPLify)"}
+      progress: {type: boolean, description: tqdm progress bar on stderr}
+      log_every: {type: integer, minimum: 0, description: log the loss every this many iterations (0 = never)}
+      weights:
+        type: object
+        additionalProperties: false
+        description: loss weights (SI units, docs/losses.md; tuned on train chunks, docs/kinfit.md)
+        properties:
+          w_2d: {type: number, minimum: 0}
+          w_3d: {type: number, minimum: 0}
+          w_scale: {type: number, minimum: 0}
+          w_beta: {type: number, minimum: 0}
+          w_gmm: {type: number, minimum: 0}
+          w_pacc: {type: number, minimum: 0}
+          w_thetaacc: {type: number, minimum: 0}
 
   evaluate:
     type: object

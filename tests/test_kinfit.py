@@ -1,0 +1,466 @@
+"""The kinematic fit (physmotion/kinfit.py; paper 3.3 without physics): recovery of a motion
+drawn from the spline and shape family, the L-BFGS loop's bookkeeping (counts, best iterate,
+divergence), the stage artifact, and bad detections (all low-confidence, partly NaN)."""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+import torch
+import yaml
+from conftest import REPO
+
+from physmotion import kinfit as kf
+from physmotion import skeleton
+from physmotion.errors import InputError
+from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.kinematics import forward_kinematics, forward_kinematics_np, rest_offsets
+from physmotion.losses import project_points
+from physmotion.pose_prior import PRIOR_JOINTS, PosePrior
+from physmotion.rotations import quat_exp, quat_mul
+from physmotion.shape import ShapeSpace
+from physmotion.splines import HermiteSpline, root_rotation
+
+F64 = torch.float64
+FPS = 50.0
+# Camera 4.5 m in front of the subject (who faces -y), 1 m up, looking along +y.
+K = np.array([[1000.0, 0.0, 499.5], [0.0, 1000.0, 499.5], [0.0, 0.0, 1.0]])
+R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+CAM_CENTRE = np.array([0.0, -4.5, 1.0])
+T_VEC = -R @ CAM_CENTRE
+
+PRIORS_OFF = {"w_beta": 0.0, "w_gmm": 0.0, "w_pacc": 0.0, "w_thetaacc": 0.0}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """One torch thread, as in the workflow's jobs (small ops are slower on more threads)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _shape_space() -> ShapeSpace:
+    """A small symmetric shape space: size + one proportion direction (legs vs arms)."""
+    mean = skeleton.TEMPLATE_BONE_LENGTHS.copy()
+    direction = np.zeros(skeleton.NUM_BONES)
+    for j in (4, 5, 7, 8):  # knees, ankles: leg bones
+        direction[j - 1] = 1.0
+    for j in (18, 19, 20, 21):  # elbows, wrists: arm bones
+        direction[j - 1] = -1.0
+    direction /= np.linalg.norm(direction)
+    return ShapeSpace(
+        mean=mean,
+        basis=np.stack([np.ones(skeleton.NUM_BONES), direction]),
+        prior_std=np.array([0.06, 0.2]),
+    )
+
+
+def _base_motion(n: int, seed: int = 0) -> kf.InitialMotion:
+    """A smooth walking-like motion: the root moves sideways, turns a little, joints sway."""
+    rng = np.random.default_rng(seed)
+    time = np.arange(n) / FPS
+    root = np.stack([0.4 * time - 0.2, 0.05 * np.sin(2 * time), 0.95 + 0.01 * np.sin(6 * time)], 1)
+    yaw = 0.3 * np.sin(0.8 * time)
+    xy = quat_exp(torch.as_tensor(np.stack([0.05 * np.sin(3 * time), 0.0 * time], 1)).to(F64))
+    xy = torch.cat([xy[:, :1], xy[:, 1:3], torch.zeros(n, 1, dtype=F64)], 1)
+    xy = xy / xy.norm(dim=-1, keepdim=True)
+    amp = rng.uniform(0.05, 0.4, size=(1, 23, 3))
+    phase = rng.uniform(0, 2 * np.pi, size=(1, 23, 3))
+    aa = amp * np.sin(2.0 * time[:, None, None] + phase)
+    local = quat_exp(torch.as_tensor(aa, dtype=F64))
+    return kf.InitialMotion(
+        root_pos=torch.as_tensor(root, dtype=F64),
+        yaw=torch.as_tensor(yaw, dtype=F64),
+        xy_quat=xy,
+        local_quat=local,
+        bone_lengths=torch.as_tensor(skeleton.TEMPLATE_BONE_LENGTHS, dtype=F64),
+    )
+
+
+def _ground_truth(base: kf.InitialMotion, ss: ShapeSpace, beta: np.ndarray, seed: int = 1):
+    """Joints of ``base`` changed by random spline offsets and shape ``beta`` (the fit's family)."""
+    rng = np.random.default_rng(seed)
+    n = base.n_frames
+    model = kf.KinematicModel(base, ss, torch.as_tensor(beta, dtype=F64), 1.0, knot_every=8)
+    with torch.no_grad():
+        for spline, sigma in (
+            (model.root_offset, 0.05),
+            (model.yaw_offset, 0.1),
+            (model.xy_offset, 0.05),
+            (model.joint_offset, 0.1),
+        ):
+            spline.knot_values.copy_(
+                torch.as_tensor(rng.normal(0, sigma, spline.knot_values.shape))
+            )
+            spline.tangents.copy_(torch.as_tensor(rng.normal(0, sigma / 8, spline.tangents.shape)))
+        motion = model()
+    assert motion.joints.shape == (n, 24, 3)
+    return motion
+
+
+def _detections(joints: torch.Tensor, confidence: float = 1.0) -> kf.Detections:
+    """Noise-free detections of ``joints``: the exact projection and camera-frame 3D at scale 1."""
+    kp2d = project_points(joints, K, R, T_VEC)
+    rel = (joints - joints[:, :1]) @ torch.as_tensor(R).T
+    conf = torch.full(joints.shape[:2], confidence, dtype=F64)
+    return kf.Detections(kp2d, rel, conf, *(torch.as_tensor(a, dtype=F64) for a in (K, R, T_VEC)))
+
+
+def test_noise_free_detections_are_recovered_with_the_priors_off():
+    """Ground truth from the spline + shape family; the fit starts from the base motion and the
+    mean body, and recovers the joints, the shape and the scale.
+
+    The pose, shape and smoothness priors are off. The scale prior stays on: 2D keypoints and
+    3D keypoints up to scale cannot tell a body from one ``k`` times larger, ``k`` times
+    further away, with ``s`` times ``k`` (the monocular ambiguity), and ``(s - 1)^2`` (zero at
+    the ground truth, which has ``s = 1``) picks the solution. ``w_3d`` is raised from the
+    default to speed up convergence; with exact data every weighting has the same minimum.
+    """
+    ss = _shape_space()
+    base = _base_motion(33)
+    beta_true = np.array([0.05, -0.15])
+    gt = _ground_truth(base, ss, beta_true)
+    det = _detections(gt.joints)
+    cfg = {
+        "iterations": 500,
+        "beta_init": "zero",
+        "beta_prior_center": "mean",
+        "progress": False,
+        "tolerance_change": 1e-14,
+        "tolerance_grad": 1e-12,
+        "weights": {**PRIORS_OFF, "w_3d": 5.0, "w_scale": 1000.0},
+    }
+    res = kf.fit_kinematics(base, det, ss, None, FPS, cfg)
+    err = np.linalg.norm(res.motion["joints"] - gt.joints.numpy(), axis=-1)
+    start, _ = forward_kinematics(
+        base.root_pos,
+        root_rotation(base.yaw, base.xy_quat),
+        base.local_quat,
+        rest_offsets(ss.bone_lengths(torch.zeros(2, dtype=F64))),
+    )
+    err0 = np.linalg.norm(start.numpy() - gt.joints.numpy(), axis=-1)
+    assert err0.mean() > 0.05  # the start is 5 cm or more off
+    assert err.mean() < 1.5e-3, err.mean()
+    assert np.percentile(err, 99) < 5e-3 and err.max() < 1e-2, (np.percentile(err, 99), err.max())
+    np.testing.assert_allclose(res.beta, beta_true, atol=2e-3)
+    assert abs(res.scale - 1.0) < 1e-3
+    # Bookkeeping: history lengths, counts, the best iterate kept.
+    opt = res.optim
+    assert 0 < opt.iterations <= 500 and opt.evaluations >= opt.iterations
+    assert all(len(v) == opt.iterations + 1 for v in opt.history.values())
+    total = np.asarray(opt.history["total"])
+    assert np.all(np.diff(total) <= 1e-12)
+    assert opt.best_iteration == int(np.argmin(total))
+
+
+def test_zero_offsets_reproduce_the_initial_motion():
+    ss = _shape_space()
+    base = _base_motion(30)
+    model = kf.KinematicModel(base, ss, torch.zeros(2, dtype=F64), 1.0)
+    with torch.no_grad():
+        m = model()
+    np.testing.assert_allclose(m.root_pos.numpy(), base.root_pos.numpy(), atol=1e-12)
+    np.testing.assert_allclose(m.local_quat.numpy(), base.local_quat.numpy(), atol=1e-12)
+    q = root_rotation(base.yaw, base.xy_quat).numpy()
+    assert np.abs(np.abs((m.root_quat.numpy() * q).sum(-1)) - 1).max() < 1e-12
+
+
+def test_rescaling_about_the_camera_keeps_the_projection():
+    ss = _shape_space()
+    base = _base_motion(20)
+    q = root_rotation(base.yaw, base.xy_quat)
+    Rt, tt = torch.as_tensor(R), torch.as_tensor(T_VEC)
+    bones = ss.bone_lengths(torch.zeros(2, dtype=F64))
+    j0, _ = forward_kinematics(base.root_pos, q, base.local_quat, rest_offsets(bones))
+    root = kf.rescale_about_camera(base.root_pos, 0.9, Rt, tt)
+    j1, _ = forward_kinematics(root, q, base.local_quat, rest_offsets(0.9 * bones))
+    uv0, uv1 = project_points(j0, K, R, T_VEC), project_points(j1, K, R, T_VEC)
+    assert (uv0 - uv1).abs().max() < 1e-9
+
+
+def test_the_initial_body_comes_from_the_3d_detections():
+    ss = _shape_space()
+    base = _base_motion(30)
+    beta_true = np.array([-0.04, 0.1])
+    gt = _ground_truth(base, ss, beta_true)
+    det = _detections(gt.joints)
+    lengths = kf.detection_bone_lengths(det, 0.3)
+    np.testing.assert_allclose(lengths, ss.bone_lengths(torch.as_tensor(beta_true)), rtol=1e-9)
+    np.testing.assert_allclose(kf.initial_beta(ss, lengths).numpy(), beta_true, atol=1e-9)
+    clipped = kf.initial_beta(ss, lengths * 2.0, max_std=3.0).numpy()
+    assert clipped[0] == pytest.approx(0.18)  # 3 prior std of the size direction
+
+
+# --- the L-BFGS loop -----------------------------------------------------------------------
+
+
+class _Quadratic(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.x = torch.nn.Parameter(torch.tensor([3.0, -2.0, 1.0], dtype=F64))
+
+    def loss(self):
+        a = torch.tensor([1.0, 10.0, 100.0], dtype=F64)
+        value = (a * (self.x - 1.0) ** 2).sum()
+        return value, {"2d": value}
+
+
+def test_lbfgs_records_iterations_and_evaluations_and_stops_on_tolerance():
+    m = _Quadratic()
+    res = kf.run_lbfgs(m, m.loss, 250, tolerance_grad=1e-10, tolerance_change=1e-14)
+    assert res.stop_reason in ("tolerance_grad", "tolerance_change")
+    assert 0 < res.iterations < 50
+    assert res.evaluations >= res.iterations
+    np.testing.assert_allclose(m.x.detach().numpy(), 1.0, atol=1e-6)
+    assert len(res.history["total"]) == res.iterations + 1
+    assert res.history["2d"] == res.history["total"]
+    assert res.history["3d"] == [0.0] * (res.iterations + 1)
+
+
+def test_lbfgs_counts_each_evaluation_once():
+    """Stepping one iteration at a time re-enters torch's step at the accepted point; the
+    cache answers that call, so evaluations equal the loss computations actually done."""
+    m = _Quadratic()
+    calls = []
+
+    def loss():
+        calls.append(1)
+        return m.loss()
+
+    res = kf.run_lbfgs(m, loss, 5, tolerance_grad=0.0, tolerance_change=0.0)
+    assert res.evaluations == len(calls)
+    assert res.iterations == 5
+
+
+def test_lbfgs_keeps_the_best_iterate_when_the_loss_turns_nan():
+    m = _Quadratic()
+    calls = []
+
+    def loss():
+        calls.append(1)
+        value, terms = m.loss()
+        if len(calls) > 4:
+            value = value * float("nan")
+        return value, terms
+
+    res = kf.run_lbfgs(m, loss, 50, tolerance_grad=0.0, tolerance_change=0.0)
+    # The line search rejects the NaN trial points (they count as +inf), cannot move, and the
+    # loop stops; a NaN accepted point would stop it as "diverged". Either way the best
+    # finite iterate is kept.
+    assert res.stop_reason in ("diverged", "tolerance_change")
+    assert res.iterations < 50
+    assert torch.isfinite(m.x).all()
+    kept = m.loss()[0].detach()
+    finite = [v for v in res.history["total"] if math.isfinite(v)]
+    assert float(kept) == pytest.approx(min(finite))
+    assert float(kept) < res.history["total"][0]
+
+
+def test_lbfgs_refuses_a_non_finite_start():
+    m = _Quadratic()
+    with pytest.raises(InputError, match="not finite"):
+        kf.run_lbfgs(m, lambda: (m.loss()[0] * float("inf"), {}), 5)
+
+
+# --- the stage artifact and bad detections -------------------------------------------------
+
+
+def _write_inputs(tmp_path, n: int = 40, kp_mutate=None):
+    """smooth.h5, keypoints.h5, shape_space.h5, pose_prior.h5 of a synthetic chunk."""
+    ss = _shape_space()
+    base = _base_motion(n)
+    gt = _ground_truth(base, ss, np.array([0.02, 0.05]))
+    det = _detections(gt.joints, confidence=0.9)
+    rng = np.random.default_rng(3)
+    kp2d = det.keypoints2d.numpy() + rng.normal(0, 2.0, (n, 24, 2))
+    kp3d = det.keypoints3d.numpy() + rng.normal(0, 0.01, (n, 24, 3))
+    kp3d[:, 0] = 0.0
+    conf = det.confidence.numpy()
+    if kp_mutate is not None:
+        kp2d, kp3d, conf = kp_mutate(kp2d, kp3d, conf)
+    camera = {
+        "camera/K": (K, "px"),
+        "camera/R": (R, "1"),
+        "camera/t": (T_VEC, "m"),
+        "camera/image_size": (np.array([1000, 1000]), "px"),
+    }
+    meta = {"dataset": "syn", "subject": "s1", "sequence": "q1", "chunk": "c00", "split": "val"}
+    root_quat = root_rotation(base.yaw, base.xy_quat).numpy()
+    joints, glob = forward_kinematics_np(
+        base.root_pos.numpy(), root_quat, base.local_quat.numpy(), base.bone_lengths.numpy()
+    )
+    yaw = base.yaw.numpy()
+    motion = {
+        "joints": (joints, "m"),
+        "root_pos": (base.root_pos.numpy(), "m"),
+        "root_quat": (root_quat, "1"),
+        "local_quat": (base.local_quat.numpy(), "1"),
+        "global_quat": (glob, "1"),
+        "bone_lengths": (base.bone_lengths.numpy(), "m"),
+        "root/yaw_delta": (np.concatenate([yaw[:1], np.diff(yaw)]), "rad"),
+        "root/xy_quat": (base.xy_quat.numpy(), "1"),
+    }
+    paths = {name: tmp_path / f"{name}.h5" for name in ("smooth", "keypoints", "ss", "prior")}
+    write_artifact(
+        paths["smooth"],
+        "smooth",
+        FPS,
+        {**motion, **camera},
+        attrs=meta,
+        float64=["root/yaw_delta", "root_pos", "local_quat", "root/xy_quat"],
+    )
+    write_artifact(
+        paths["keypoints"],
+        "keypoints",
+        FPS,
+        {
+            "keypoints2d": (kp2d, "px"),
+            "keypoints3d": (kp3d, "m"),
+            "confidence": (conf, "1"),
+            **camera,
+        },
+        attrs=meta,
+    )
+    ss.save(paths["ss"])
+    d = 3 * len(PRIOR_JOINTS)
+    PosePrior(
+        means=np.zeros((2, d)),
+        covariances=np.stack([np.eye(d) * 0.2, np.eye(d) * 0.5]),
+        weights=np.array([0.5, 0.5]),
+    ).save(paths["prior"])
+    return paths, gt
+
+
+def _run(paths, tmp_path, **cfg):
+    out = tmp_path / "kinfit.h5"
+    res = kf.make_kinfit_artifact(
+        paths["smooth"],
+        paths["keypoints"],
+        paths["ss"],
+        paths["prior"],
+        out,
+        {"iterations": 40, "progress": False, **cfg},
+    )
+    return out, res
+
+
+def test_stage_writes_the_motion_splines_and_loss_history(tmp_path):
+    paths, gt = _write_inputs(tmp_path)
+    out, res = _run(paths, tmp_path)
+    art = Artifact(out)
+    assert art.attrs["stage"] == "kinfit"
+    assert art.attrs["iterations"] == res.optim.iterations > 0
+    assert art.attrs["evaluations"] == res.optim.evaluations >= res.optim.iterations
+    for name in ("joints", "root_pos", "root_quat", "local_quat", "global_quat", "bone_lengths"):
+        assert np.isfinite(art.read(name)).all(), name
+    assert art.read("joints").shape == (40, 24, 3)
+    assert art.read("shape/beta").shape == (2,)
+    assert art.read("scale").shape == ()
+    n_knots = len(art.read("spline/knots"))
+    assert art.read("spline/joints/knot_values").shape == (n_knots, 23, 3)
+    assert art.read("spline/root_pos/tangents").shape == (n_knots, 3)
+    for term in (*kf.TERMS, "total"):
+        hist = art.read(f"loss/{term}")
+        assert hist.shape == (res.optim.iterations + 1,), term
+    total = art.read("loss/total")
+    assert total[-1] < total[0]
+    # Joints are the forward kinematics of the stored motion; the root is yaw * tilt.
+    joints, _ = forward_kinematics_np(
+        art.read("root_pos"),
+        art.read("root_quat"),
+        art.read("local_quat"),
+        art.read("bone_lengths"),
+    )
+    assert np.abs(joints - art.read("joints")).max() < 1e-5
+    yaw = np.cumsum(art.read("root/yaw_delta"))
+    q = root_rotation(torch.as_tensor(yaw), torch.as_tensor(art.read("root/xy_quat"))).numpy()
+    assert np.abs(np.abs((q * art.read("root_quat")).sum(-1)) - 1).max() < 1e-6
+    # Metadata and camera copied; the fit moved towards the ground truth.
+    assert art.attrs["subject"] == "s1" and "camera/K" in art
+    before = np.linalg.norm(Artifact(paths["smooth"]).read("joints") - gt.joints.numpy(), axis=-1)
+    after = np.linalg.norm(art.read("joints") - gt.joints.numpy(), axis=-1)
+    assert after.mean() < before.mean()
+
+
+def test_all_low_confidence_detections_are_a_clear_error_and_write_nothing(tmp_path):
+    def low(kp2d, kp3d, conf):
+        return kp2d, kp3d, np.full_like(conf, 0.1)
+
+    paths, _ = _write_inputs(tmp_path, kp_mutate=low)
+    with pytest.raises(InputError, match=r"no keypoint has confidence >= 0\.3"):
+        _run(paths, tmp_path)
+    assert not (tmp_path / "kinfit.h5").exists()
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_partly_nan_detections_give_a_finite_fit(tmp_path):
+    def holes(kp2d, kp3d, conf):
+        kp2d, kp3d, conf = kp2d.copy(), kp3d.copy(), conf.copy()
+        kp2d[::3, :10] = np.nan  # a third of the frames lose 10 keypoints in 2D
+        kp3d[5:20, 4:] = np.nan  # 15 frames lose all but 4 keypoints in 3D
+        conf[30:] = np.nan  # the last frames have no usable confidence at all
+        conf[:, 23] = 0.0
+        return kp2d, kp3d, conf
+
+    paths, _ = _write_inputs(tmp_path, kp_mutate=holes)
+    out, res = _run(paths, tmp_path)
+    with h5py.File(out) as f:
+        for name, ds in f.items():
+            if isinstance(ds, h5py.Dataset) and ds.dtype.kind == "f":
+                assert np.isfinite(ds[()]).all(), name
+        assert np.isfinite(f["loss/total"][()]).all()
+    assert res.optim.history["total"][-1] < res.optim.history["total"][0]
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(InputError, match=r"kinfit\.iterationz"):
+        kf.resolve_config({"iterationz": 3})
+    with pytest.raises(InputError, match=r"kinfit\.weights\.w_foo"):
+        kf.resolve_config({"weights": {"w_foo": 1.0}})
+    with pytest.raises(InputError, match=r"kinfit\.base"):
+        kf.resolve_config({"base": "values"})
+    cfg = kf.resolve_config({"weights": {"w_pacc": 0.5}})
+    assert cfg["weights"]["w_pacc"] == 0.5 and cfg["weights"]["w_2d"] == 1e-3
+
+
+def test_config_yaml_and_schema_cover_every_kinfit_key():
+    config = yaml.safe_load((REPO / "config.yaml").read_text())["kinfit"]
+    schema = yaml.safe_load((REPO / "workflow/schemas/config.schema.yaml").read_text())
+    props = schema["properties"]["kinfit"]["properties"]
+    assert set(config) == set(kf.DEFAULT_CONFIG) == set(props)
+    assert (
+        set(config["weights"]) == set(kf.KINFIT_WEIGHT_KEYS) == set(props["weights"]["properties"])
+    )
+    kf.resolve_config(config)  # valid as shipped
+
+
+def test_model_parameters_are_the_papers_variables():
+    base = _base_motion(50)
+    model = kf.KinematicModel(base, _shape_space(), torch.zeros(2, dtype=F64), 1.0)
+    names = dict(model.named_parameters())
+    assert set(names) == {
+        "beta",
+        "scale",
+        *(
+            f"{s}.{p}"
+            for s in ("root_offset", "yaw_offset", "xy_offset", "joint_offset")
+            for p in ("knot_values", "tangents")
+        ),
+    }
+    assert isinstance(model.joint_offset, HermiteSpline)
+    assert model.joint_offset.knot_values.shape == (8, 23, 3)  # knots 0, 8, ..., 48, 49
+    assert all(p.dtype == F64 for p in model.parameters())
+    # q_t = q_base_t * exp(offset_t): a knot offset changes the rotation as composed.
+    with torch.no_grad():
+        model.joint_offset.knot_values[1, 3] = torch.tensor([0.1, 0.0, 0.0])
+        m = model()
+    expected = quat_mul(base.local_quat[8, 3], quat_exp(torch.tensor([0.1, 0.0, 0.0], dtype=F64)))
+    np.testing.assert_allclose(m.local_quat[8, 3].numpy(), expected.numpy(), atol=1e-12)
