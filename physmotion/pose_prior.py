@@ -41,7 +41,7 @@ import torch
 
 from physmotion import skeleton
 from physmotion.errors import InputError
-from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
+from physmotion.io.artifacts import Artifact, ArtifactError, check_split, write_artifact
 from physmotion.rotations import Tensor, quat_log
 
 _LOG = logging.getLogger(__name__)
@@ -457,12 +457,7 @@ def read_training_rotations(
     rows, names = [], []
     for path in paths:
         art = Artifact(path)
-        split = art.attrs.get("split")
-        if require_split is not None and split != require_split:
-            raise ArtifactError(
-                f"{art.path}: split '{split}', but the pose prior is fitted on "
-                f"'{require_split}' sequences only"
-            )
+        check_split(art, require_split, "the pose prior")
         q = torch.as_tensor(art.read("local_quat")[::every, idx])
         rows.append(quat_log(q).reshape(q.shape[0], -1).numpy())
         names.append(

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from physmotion import skeleton
-from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
+from physmotion.io.artifacts import Artifact, ArtifactError, check_split, write_artifact
 from physmotion.rotations import Tensor
 
 STAGE = "shape_space"
@@ -259,12 +259,7 @@ def read_training_skeletons(
     vectors, names = [], []
     for path in paths:
         art = Artifact(path)
-        split = art.attrs.get("split")
-        if require_split is not None and split != require_split:
-            raise ArtifactError(
-                f"{art.path}: split '{split}', but the shape space is fitted on "
-                f"'{require_split}' sequences only"
-            )
+        check_split(art, require_split, "the shape space")
         vectors.append(art.read("bone_lengths"))
         names.append(f"{art.attrs.get('dataset', '?')}/{art.attrs.get('subject', art.path.stem)}")
     return np.asarray(vectors).reshape(-1, skeleton.NUM_BONES), names

@@ -177,3 +177,12 @@ def artifact_fps(art: Artifact, fps: float | None, log: logging.Logger) -> float
             float(fps),
         )
     return in_fps
+
+
+def check_split(art: Artifact, split: str | None, fitted: str) -> None:
+    """Raise unless ``art`` belongs to ``split`` (the fitted priors use train subjects only)."""
+    actual = art.attrs.get("split")
+    if split is not None and actual != split:
+        raise ArtifactError(
+            f"{art.path}: split '{actual}', but {fitted} is fitted on '{split}' sequences only"
+        )
