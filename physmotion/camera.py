@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from physmotion.errors import InputError
+from physmotion.errors import InputError, reject_unknown_keys
 
 #: Defaults of the ``keypoints.camera`` config section (config.yaml).
 DEFAULT_CAMERA: dict[str, Any] = {
@@ -202,12 +202,7 @@ def camera_from_config(
     """
     cfg = dict(DEFAULT_CAMERA)
     given = dict(camera_config or {})
-    unknown = sorted(set(given) - set(DEFAULT_CAMERA))
-    if unknown:
-        raise InputError(
-            f"keypoints.camera: unknown key(s) {', '.join(unknown)} "
-            f"(known: {', '.join(DEFAULT_CAMERA)})"
-        )
+    reject_unknown_keys(given, DEFAULT_CAMERA, "keypoints.camera")
     cfg.update(given)
     size = tuple(int(s) for s in cfg["image_size"])
     if len(size) != 2:

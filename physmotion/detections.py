@@ -57,7 +57,7 @@ from physmotion.camera import (
     world_to_camera,
     world_to_camera_direction,
 )
-from physmotion.errors import InputError
+from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
 
 _LOG = logging.getLogger(__name__)
@@ -376,12 +376,7 @@ def noise_params(preset: str, overrides: Mapping[str, Any] | None = None) -> Noi
         )
     overrides = dict(overrides or {})
     known = {f.name for f in dataclasses.fields(NoiseParams)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise InputError(
-            f"keypoints.noise: unknown parameter(s) {', '.join(unknown)} "
-            f"(known: {', '.join(sorted(known))})"
-        )
+    reject_unknown_keys(overrides, known, "keypoints.noise")
     clean: dict[str, Any] = {}
     for key, value in overrides.items():
         default = getattr(base, key)
@@ -745,13 +740,7 @@ class KeypointsConfig:
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any] | None) -> KeypointsConfig:
         cfg = dict(cfg or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise InputError(
-                f"keypoints: unknown key(s) {', '.join(unknown)} "
-                f"(known: {', '.join(sorted(known))})"
-            )
+        reject_unknown_keys(cfg, (f.name for f in dataclasses.fields(cls)), "keypoints")
         out = cls(**cfg)
         if out.backend not in BACKENDS:
             raise InputError(

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from physmotion import skeleton
-from physmotion.errors import InputError
+from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.io.artifacts import Artifact, ArtifactError, check_split, write_artifact
 from physmotion.rotations import Tensor, quat_log
 
@@ -499,11 +499,7 @@ def make_pose_prior_artifact(
     """
     log = log or _LOG
     cfg = dict(DEFAULT_CONFIG)
-    unknown = sorted(set(config or {}) - set(cfg))
-    if unknown:
-        raise InputError(
-            f"pose_prior: unknown config key(s) {', '.join(unknown)} (known: {', '.join(cfg)})"
-        )
+    reject_unknown_keys(config or {}, cfg, "pose_prior")
     cfg.update({k: v for k, v in (config or {}).items() if v is not None or k == "joints"})
     joints = tuple(PRIOR_JOINTS if cfg["joints"] is None else (int(j) for j in cfg["joints"]))
     if not joints or any(not 1 <= j < skeleton.NUM_JOINTS for j in joints):
