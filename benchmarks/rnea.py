@@ -5,12 +5,16 @@
 Times, at T frames (default 2000, one chunk) with torch on N threads (default 2):
 
 * ``rnea``: physmotion.dynamics.rnea, all 75 generalised forces (Featherstone's RNEA);
-* ``root_residual``: physmotion.dynamics.root_residual, the fast composite root path (what
-  the physics fit evaluates: eq. 3's root residual with 8 contact forces);
+* ``root_residual``: physmotion.dynamics.root_residual with its default method (what the
+  physics fit evaluates: eq. 3's root residual with 8 contact forces): the fused C kernel
+  when it is available (``kernel`` in the row name), else torch;
+* ``root_residual composite``: the same in torch (``method="composite"``), the baseline;
 
 each forward only (no autograd) and forward + backward (autograd through a scalar loss to
 every input that the fit optimises: configuration, velocities, accelerations, contact forces
-and the body's mass parameters), in float64 and float32; and beside them pinocchio's
+and the body's mass model as a differentiable function of the bone lengths,
+physmotion.body.body_params, built inside the timed call), in float64 and float32; and
+beside them pinocchio's
 ``rnea`` and ``computeRNEADerivatives`` on the same model, looped over the frames in Python
 (time per frame -> frames/s). Each figure is the median of ``repeats`` timed runs after
 warm-up. The target line checks root_residual forward + backward, float64, at T = 2000
@@ -89,15 +93,22 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
+METHODS = ("rnea", "root_residual", "root_residual composite")
+
+
 def time_ours(body: BodyParams, t: int, dtype: torch.dtype, repeats: int) -> dict[str, float]:
     x = random_inputs(t, dtype)
     leaves = {k: v.clone().requires_grad_() for k, v in x.items() if k != "root_pos"}
+    body_params = getattr(body_module, "body_params", None)
+    bone_lengths = body.bone_lengths.to(dtype).clone().requires_grad_()
     b_leaves = {
         k: getattr(body, k).to(dtype).clone().requires_grad_()
         for k in ("offsets", "mass", "com", "inertia", "contact_offsets")
     }
 
     def grad_body() -> BodyParams:
+        if body_params is not None:  # the mass model as a function of the bone lengths
+            return body_params(bone_lengths)
         return BodyParams(bone_lengths=body.bone_lengths.to(dtype), **b_leaves)
 
     plain_body = BodyParams(
@@ -113,22 +124,26 @@ def time_ours(body: BodyParams, t: int, dtype: torch.dtype, repeats: int) -> dic
         return dynamics.root_residual(
             x["root_pos"], inputs["root_quat"], inputs["local_quat"], inputs["v"], inputs["a"],
             inputs["forces"], b, validate=False,
+            method="composite" if method.endswith("composite") else "auto",
         ).wrench  # fmt: skip
 
     out = {}
-    for method in ("rnea", "root_residual"):
+    for method in METHODS:
 
         def forward(method: str = method) -> None:
             with torch.no_grad():
                 run(method, x, plain_body)
 
         def forward_backward(method: str = method) -> None:
-            for leaf in (*leaves.values(), *b_leaves.values()):
+            for leaf in (*leaves.values(), bone_lengths, *b_leaves.values()):
                 leaf.grad = None
             run(method, leaves, grad_body()).square().sum().backward()
 
-        out[f"{method} fwd"] = median_ms(forward, repeats)
-        out[f"{method} fwd+bwd"] = median_ms(forward_backward, repeats)
+        name = method
+        if method == "root_residual":
+            name += " (kernel)" if dynamics.kernel_available() else " (torch)"
+        out[f"{name} fwd"] = median_ms(forward, repeats)
+        out[f"{name} fwd+bwd"] = median_ms(forward_backward, repeats)
     return out
 
 
@@ -190,6 +205,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     tuned = False if args.no_tune_malloc else dynamics.tune_malloc()
+    kernel = dynamics.kernel_available()  # compiles it on first use, outside the timings
     body, body_name = make_body()
     t = args.frames
     load0 = os.getloadavg()
@@ -203,7 +219,7 @@ def main() -> None:
 
     print(f"# inverse dynamics benchmark, T = {t} frames, {args.threads} torch threads")
     print(f"# torch {torch.__version__}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs, malloc tuned: {tuned}")  # fmt: skip
+          f"{os.cpu_count()} CPUs, malloc tuned: {tuned}, kernel: {kernel}")  # fmt: skip
     print(f"# body: {body_name}; load average before/after: {load0[0]:.2f} / {load1[0]:.2f}")
     print()
     cols = (f"{'method':<40}", f"{'dtype':<7}", f"{'ms / call':>9}", f"{'frames/s':>10}")
@@ -226,11 +242,18 @@ def main() -> None:
     print()
     print("ours / pinocchio: frames/s ratio; forward vs pinocchio rnea, forward+backward vs")
     print("computeRNEADerivatives (pinocchio: one frame at a time, looped in Python).")
-    target = next(ms for n, d, ms in rows if n == "root_residual fwd+bwd" and d == "float64")
+    target = next(
+        ms
+        for n, d, ms in rows
+        if n.startswith("root_residual (") and n.endswith("fwd+bwd") and d == "float64"
+    )
+    baseline = next(
+        ms for n, d, ms in rows if n == "root_residual composite fwd+bwd" and d == "float64"
+    )
     verdict = "PASS" if target <= TARGET_MS else "FAIL"
     print(
         f"target: root_residual forward+backward, float64, T = {t}: {target:.2f} ms "
-        f"<= {TARGET_MS:.0f} ms: {verdict}"
+        f"<= {TARGET_MS:.0f} ms: {verdict} (torch composite in the same run: {baseline:.2f} ms)"
     )
 
 

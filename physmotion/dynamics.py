@@ -9,8 +9,11 @@ over ancestors with (24 x 24) matrix products. Public API:
 
 * ``rnea``: generalised forces of eq. 2 (Featherstone's recursive Newton-Euler algorithm),
 * ``contact_jacobian_transpose``: J^T f of the 8 foot contact forces (eq. 3),
-* ``root_residual``: eq. 3's residual on the unactuated root, N and N m and per kg,
-* ``validate_inputs``, ``tune_malloc``; finite differences: physmotion.finite_differences.
+* ``root_residual``: eq. 3's residual on the unactuated root, N and N m and per kg (by
+  default through a fused C kernel with a hand-derived adjoint, physmotion._dynamics_kernel,
+  when a C compiler is available; else in torch),
+* ``validate_inputs``, ``kernel_available``, ``tune_malloc``; finite differences:
+  physmotion.finite_differences.
 
 Conventions (docs/dynamics.md; they are pinocchio's free-flyer + spherical conventions):
 
@@ -44,6 +47,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from physmotion import _dynamics_kernel as _kernel
 from physmotion import skeleton
 from physmotion.body import BodyParams
 from physmotion.contacts import ANKLES
@@ -580,16 +584,21 @@ def root_residual(
     body: BodyParams,
     *,
     gravity: float = GRAVITY,
-    method: Literal["composite", "rnea"] = "composite",
+    method: Literal["auto", "kernel", "composite", "rnea"] = "auto",
     validate: bool = True,
 ) -> RootResidual:
     """The root residual of paper eq. 3: (tau_rnea - J^T f) on the 6 unactuated root DoF.
 
     The actuated ball joints absorb their rows (the optimal B f_a of eq. 3 equals them), so
-    only the root wrench remains. ``method="composite"`` (default, fast) computes it from the
-    whole body's momentum rate without a backward recursion (``_root_wrench_composite``);
-    ``method="rnea"`` takes the root rows of ``rnea - contact_jacobian_transpose``. The two
-    are mathematically identical (tests check 1e-10).
+    only the root wrench remains. Methods (mathematically identical; tests check 1e-10):
+
+    * ``"kernel"``: the fused C kernel of physmotion._dynamics_kernel (forward and a
+      hand-derived adjoint, frame by frame; computes in float64, float32 inputs are cast);
+      ``ValueError`` when it is unavailable (no C compiler, or ``PHYSMOTION_NO_KERNEL=1``);
+    * ``"composite"``: torch, from the whole body's momentum rate without a backward
+      recursion (``_root_wrench_composite``);
+    * ``"rnea"``: torch, the root rows of ``rnea - contact_jacobian_transpose``;
+    * ``"auto"`` (default): ``"kernel"`` when ``kernel_available()``, else ``"composite"``.
 
     Args:
         forces: (T, 8, 3) world contact forces (N) or None for no contact.
@@ -599,7 +608,19 @@ def root_residual(
     """
     if validate:
         validate_inputs(root_pos, root_quat, local_quat, body, v=v, a=a, forces=forces)
-    if method == "composite":
+    if method == "auto":
+        method = "kernel" if kernel_available() else "composite"
+    if method == "kernel":
+        if not kernel_available():
+            raise ValueError(
+                "root_residual(method='kernel'): the compiled kernel is unavailable "
+                f"({_kernel.unavailable_reason()}); use method='composite'"
+            )
+        wrench = _kernel.root_wrench(
+            skeleton.PARENTS, CONTACT_ANKLE, root_quat, local_quat, v, a, forces,
+            body.mass, body.com, body.inertia, body.offsets, body.contact_offsets, gravity,
+        )  # fmt: skip
+    elif method == "composite":
         wrench = _root_wrench_composite(root_quat, local_quat, v, a, forces, body, gravity)
     elif method == "rnea":
         tau = rnea(root_pos, root_quat, local_quat, v, a, body, gravity=gravity, validate=False)
@@ -610,8 +631,15 @@ def root_residual(
             )
             wrench = wrench - jtf[:, :6]
     else:
-        raise ValueError(f"method must be 'composite' or 'rnea', got {method!r}")
+        raise ValueError(f"method must be 'auto', 'kernel', 'composite' or 'rnea', got {method!r}")
     return RootResidual(wrench=wrench, per_kg=wrench / body.mass.to(wrench.dtype).sum())
+
+
+def kernel_available() -> bool:
+    """Whether ``root_residual(method="kernel")`` can run: the fused C kernel compiled and
+    loaded (it is compiled on the first call, ~1 s, then cached; physmotion._dynamics_kernel).
+    """
+    return _kernel.available()
 
 
 # --- allocator tuning (optional) --------------------------------------------------------------

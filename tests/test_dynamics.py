@@ -6,13 +6,14 @@ pinocchio is a test-only reference (envs/requirements.txt); its tests skip witho
 from __future__ import annotations
 
 import itertools
+import shutil
 
 import numpy as np
 import pytest
 import torch
 
+from physmotion import _dynamics_kernel, dynamics, kinematics, skeleton
 from physmotion import body as body_module
-from physmotion import dynamics, kinematics, skeleton
 from physmotion.body import BodyParams
 from physmotion.contacts import contact_offsets
 from physmotion.finite_differences import finite_differences
@@ -235,24 +236,82 @@ def test_rnea_matches_pinocchio_on_the_real_body_model():
 # --- the fast root path, J^T f, gradients ------------------------------------------------------
 
 
-def test_composite_root_residual_equals_rnea_root_rows():
+def _fast_methods() -> list:
+    kernel = pytest.param(
+        "kernel",
+        marks=pytest.mark.skipif(
+            not dynamics.kernel_available(),
+            reason=f"no compiled kernel: {_dynamics_kernel.unavailable_reason()}",
+        ),
+    )
+    return ["composite", kernel]
+
+
+FAST_METHODS = _fast_methods()
+ALL_METHODS = ("composite", "rnea", *(("kernel",) if dynamics.kernel_available() else ()))
+
+
+@pytest.mark.parametrize("method", FAST_METHODS)
+def test_fast_root_residual_equals_rnea_root_rows(method):
     rng = np.random.default_rng(4)
     body = random_body(rng)
     state = random_state(rng, 300)
     forces = _t(rng.normal(size=(300, 8, 3)) * 300.0)
-    fast = dynamics.root_residual(*state, forces, body).wrench
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # the kernel splits the frames over threads: check the seams
+    try:
+        fast = dynamics.root_residual(*state, forces, body, method=method).wrench
+    finally:
+        torch.set_num_threads(threads)
     slow = dynamics.root_residual(*state, forces, body, method="rnea").wrench
     scale = slow.abs().max(-1).values
     assert ((fast - slow).abs().max(-1).values / scale).max() < 1e-10
-    no_contact = dynamics.root_residual(*state, None, body).wrench
+    no_contact = dynamics.root_residual(*state, None, body, method=method).wrench
     tau = dynamics.rnea(*state, body)[:, :6]
     assert ((no_contact - tau).abs().max(-1).values / tau.abs().max(-1).values).max() < 1e-10
-    res = dynamics.root_residual(*state, forces, body)
+    res = dynamics.root_residual(*state, forces, body, method=method)
     torch.testing.assert_close(res.per_kg, res.wrench / body.mass.sum(), rtol=0, atol=0)
     torch.testing.assert_close(res.force, res.wrench[:, :3], rtol=0, atol=0)
-    # float32 runs and agrees to single precision
-    res32 = dynamics.root_residual(*(x.float() for x in state), forces.float(), body).wrench
+    # float32 runs, returns float32 and agrees to single precision
+    state32 = (x.float() for x in state)
+    res32 = dynamics.root_residual(*state32, forces.float(), body, method=method).wrench
+    assert res32.dtype == torch.float32
     assert ((res32.double() - slow).abs().max(-1).values / scale).max() < 1e-4
+    # one frame, and the real mass model
+    one = dynamics.root_residual(*(x[:1] for x in state), forces[:1], body, method=method)
+    torch.testing.assert_close(one.wrench, fast[:1], rtol=1e-12, atol=1e-9)
+    real = template_body()
+    ref = dynamics.root_residual(*state, forces, real, method="rnea").wrench
+    got = dynamics.root_residual(*state, forces, real, method=method).wrench
+    assert ((got - ref).abs().max() / ref.abs().max()) < 1e-10
+
+
+def test_default_method_and_kernel_fallback(monkeypatch):
+    rng = np.random.default_rng(13)
+    body = random_body(rng)
+    state = random_state(rng, 20)
+    forces = _t(rng.normal(size=(20, 8, 3)) * 100.0)
+    ref = dynamics.root_residual(*state, forces, body, method="composite").wrench
+    auto = dynamics.root_residual(*state, forces, body).wrench
+    torch.testing.assert_close(auto, ref, rtol=1e-10, atol=1e-9)
+    # without a compiler "auto" falls back to torch and "kernel" says why it cannot run
+    monkeypatch.setattr(dynamics, "kernel_available", lambda: False)
+    fallback = dynamics.root_residual(*state, forces, body).wrench
+    torch.testing.assert_close(fallback, ref, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="kernel is unavailable"):
+        dynamics.root_residual(*state, forces, body, method="kernel")
+
+
+def test_kernel_compiles_into_its_cache_folder(monkeypatch, tmp_path):
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("PHYSMOTION_KERNEL_CACHE", str(tmp_path / "cache"))
+    lib = _dynamics_kernel._compile()
+    files = list((tmp_path / "cache").iterdir())
+    assert len(files) == 1 and files[0].name.startswith("root_residual_")
+    assert files[0].suffix == ".so" and hasattr(lib, "rr_backward")
+    _dynamics_kernel._compile()  # the second call loads the cached file
+    assert list((tmp_path / "cache").iterdir()) == files
 
 
 def _perturbed_states(root_pos, root_quat, local_quat, eps: float):
@@ -313,9 +372,13 @@ def test_gradcheck():
     def f_rnea(rq, lq, v, a, forces, m, c, i):
         return dynamics.rnea(rp, rq, lq, v, a, with_body(m, c, i), validate=False)
 
-    def f_root(rq, lq, v, a, forces, m, c, i):
+    def f_root(rq, lq, v, a, forces, m, c, i, method="composite"):
         b = with_body(m, c, i)
-        return dynamics.root_residual(rp, rq, lq, v, a, forces, b, validate=False).wrench
+        res = dynamics.root_residual(rp, rq, lq, v, a, forces, b, method=method, validate=False)
+        return res.wrench
+
+    def f_kernel(*args):
+        return f_root(*args, method="kernel")
 
     def f_jtf(rq, lq, v, a, forces, m, c, i):
         b = with_body(m, c, i)
@@ -323,6 +386,10 @@ def test_gradcheck():
 
     for fn in (f_rnea, f_root, f_jtf):
         assert torch.autograd.gradcheck(fn, inputs, fast_mode=True)
+    if dynamics.kernel_available():  # the hand-written adjoint: the full Jacobian
+        assert torch.autograd.gradcheck(f_kernel, inputs)
+        no_contact = (*inputs[:4], None, *inputs[5:])
+        assert torch.autograd.gradcheck(f_kernel, no_contact)
     # the full Jacobian on one frame: root and first joints' rows w.r.t. hips and knees
     legs = lq[:1, :5].detach().clone().requires_grad_()
 
@@ -334,15 +401,20 @@ def test_gradcheck():
     assert torch.autograd.gradcheck(f_one, (legs,))
 
 
-def test_composite_gradients_equal_autograd_through_rnea():
-    """The composite path's hand-written adjoint against autograd through the RNEA path."""
+@pytest.mark.parametrize("method", FAST_METHODS)
+def test_fast_gradients_equal_autograd_through_rnea(method):
+    """The fast paths' gradients (the kernel's hand-written adjoint; autograd through the
+    composite formula) against autograd through the RNEA path, to every input the fit
+    optimises, including the body parameters."""
     rng = np.random.default_rng(11)
     body = random_body(rng)
-    state = random_state(rng, 40)
-    forces = _t(rng.normal(size=(40, 8, 3)) * 100.0)
-    upstream = _t(rng.normal(size=(40, 6)))
+    state = random_state(rng, 200)
+    forces = _t(rng.normal(size=(200, 8, 3)) * 100.0)
+    upstream = _t(rng.normal(size=(200, 6)))
     grads = {}
-    for method in ("composite", "rnea"):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # the kernel sums the body gradients over its threads
+    for m in (method, "rnea"):
         leaves = [x.clone().requires_grad_() for x in (*state[1:], forces)]
         b_leaves = [
             getattr(body, k).clone().requires_grad_()
@@ -350,15 +422,16 @@ def test_composite_gradients_equal_autograd_through_rnea():
         ]
         b = BodyParams(b_leaves[0], body.bone_lengths, *b_leaves[1:])
         rq, lq, v, a, f = leaves
-        res = dynamics.root_residual(state[0], rq, lq, v, a, f, b, method=method).wrench
+        res = dynamics.root_residual(state[0], rq, lq, v, a, f, b, method=m).wrench
         (res * upstream).sum().backward()
-        grads[method] = [x.grad for x in (*leaves, *b_leaves)]
+        grads[m] = [x.grad for x in (*leaves, *b_leaves)]
+    torch.set_num_threads(threads)
     # the two paths agree on unit quaternions only: compare quaternion gradients in the
     # tangent space of the unit sphere (the radial part depends on the formulas' extension)
     for k, q in ((0, state[1]), (1, state[2])):
-        for g in (grads["composite"], grads["rnea"]):
+        for g in (grads[method], grads["rnea"]):
             g[k] = g[k] - (g[k] * q).sum(-1, keepdim=True) * q
-    for g_fast, g_ref in zip(grads["composite"], grads["rnea"], strict=True):
+    for g_fast, g_ref in zip(grads[method], grads["rnea"], strict=True):
         torch.testing.assert_close(g_fast, g_ref, rtol=1e-9, atol=1e-9 * g_ref.abs().max())
 
 
@@ -524,7 +597,7 @@ def test_standing_still_with_weight_through_the_com_has_zero_residual(random_pos
         # min-norm solution lhs^T (lhs lhs^T)^-1 rhs (torch's lstsq is unreliable when m < n)
         forces[i, :, 2] = lhs.T @ torch.linalg.solve(lhs @ lhs.T, rhs)
     zero = torch.zeros(t, NV, dtype=torch.float64)
-    for method in ("composite", "rnea"):
+    for method in ALL_METHODS:
         res = dynamics.root_residual(rp, rq, lq, zero, zero, forces, body, method=method)
         assert res.wrench.abs().max() / weight < 1e-9
     # and without the forces the residual is the weight, upward in the world
@@ -544,7 +617,7 @@ def test_free_fall_has_zero_residual_and_zero_joint_torques():
     a[:, :3] = quat_rotate(rq * _t([1.0, -1, -1, -1]), g_world)  # root accelerates at g
     scale = float(body.mass.sum()) * dynamics.GRAVITY
     assert dynamics.rnea(rp, rq, lq, v, a, body).abs().max() / scale < 1e-12
-    for method in ("composite", "rnea"):
+    for method in ALL_METHODS:
         res = dynamics.root_residual(rp, rq, lq, v, a, None, body, method=method)
         assert res.wrench.abs().max() / scale < 1e-12
 
