@@ -1,4 +1,4 @@
-"""estimation_tables: per-dataset tables of the estimation metrics (TSV, Markdown)."""
+"""estimation_tables: per-dataset tables of the estimation and plausibility metrics."""
 
 import pandas as pd
 
@@ -16,7 +16,7 @@ def main(snakemake, log):
     with atomic_text(snakemake.output.tsv) as f:
         summary.to_csv(f, sep="\t", index=False, float_format="%.4f")
     with atomic_text(snakemake.output.md) as f:
-        f.write(markdown_tables(summary, opts["dataset"], opts["fps"]))
+        f.write(markdown_tables(summary, opts["dataset"], opts["fps"], opts.get("evaluate")))
     log.info("%d chunk rows -> %s", len(per_chunk), snakemake.output.md)
 
 

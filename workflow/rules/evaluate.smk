@@ -1,9 +1,12 @@
 # Motion-bearing stages scored against the ingested ground truth; later stages append theirs.
+# Nothing downstream names a stage: one with `contact/forces` gets the force checks, one without
+# gets the residual with the best non-negative forces (physmotion.evaluation).
 EVALUATED_STAGES = ["ik", "smooth", "kinfit"]
 
 
 rule evaluate:
-    """Estimation metrics of every motion-bearing stage of one chunk against ground truth."""
+    """Estimation metrics of every motion-bearing stage of one chunk against ground truth, and
+    the physical plausibility of each stage and of the ground truth (row `gt`)."""
     input:
         gt=CHUNK_DIR + "/ingest.h5",
         stages=expand(CHUNK_DIR + "/{stage}.h5", stage=EVALUATED_STAGES, allow_missing=True),
@@ -21,7 +24,8 @@ rule evaluate:
 
 
 rule estimation_tables:
-    """Per-dataset tables: every metric per stage, per split and action, frame-weighted."""
+    """Per-dataset tables: every metric per stage, per split and action, frame-weighted; the
+    physics plausibility tables after the estimation ones."""
     input:
         dataset_chunk_outputs("metrics.tsv"),
     output:
@@ -33,7 +37,7 @@ rule estimation_tables:
     benchmark:
         R + "/benchmarks/{dataset}/estimation_tables.tsv"
     params:
-        options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"]},
+        options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"], "evaluate": config["evaluate"]},
     threads: 1
     script:
         "../../scripts/estimation_tables.py"

@@ -1,0 +1,428 @@
+"""Physical-plausibility metrics and their evaluation (physmotion.plausibility, .evaluation).
+
+References are independent of the code under test: statics (the feet carry m g, the centre of
+pressure sits under the centre of mass, from the mass model's own forward kinematics), free
+fall, the friction pyramid's bound on horizontal force, local optimality of the best forces
+under physmotion.dynamics itself, and hand-made points, forces and labels with known answers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from physmotion import evaluation, kinematics, skeleton
+from physmotion import plausibility as pl
+from physmotion.io.artifacts import motion_datasets, write_artifact
+from physmotion.rotations import quat_exp, quat_mul, quat_rotate
+
+G = pl.GRAVITY
+FPS = 50.0
+BONES = skeleton.TEMPLATE_BONE_LENGTHS
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _rest_motion(t: int, lift_m: float = 0.0) -> dict[str, np.ndarray]:
+    """The rest pose (legs straight down) held still, foot-box soles ``lift_m`` above z = 0."""
+    rp = np.zeros((t, 3))
+    rq = np.tile([1.0, 0.0, 0.0, 0.0], (t, 1))
+    lq = np.tile([1.0, 0.0, 0.0, 0.0], (t, skeleton.NUM_JOINTS - 1, 1))
+    sole = pl.contact_points_from_motion(rp, rq, lq, BONES)[..., 2].min()
+    rp[:, 2] = lift_m - sole
+    return {"root_pos": rp, "root_quat": rq, "local_quat": lq, "bone_lengths": BONES.copy()}
+
+
+def _com(m: dict[str, np.ndarray]) -> np.ndarray:
+    """(T, 3) centre of mass from the mass model and forward kinematics (independent path)."""
+    body = pl.body_of(m["bone_lengths"])
+    rp, rq, lq = (torch.as_tensor(m[k]) for k in ("root_pos", "root_quat", "local_quat"))
+    joints, glob = kinematics.forward_kinematics(rp, rq, lq, body.offsets)
+    coms = joints + quat_rotate(glob, body.com.expand(rp.shape[0], skeleton.NUM_JOINTS, 3))
+    return ((body.mass[:, None] * coms).sum(1) / body.mass.sum()).numpy()
+
+
+def _mass() -> float:
+    return float(pl.body_of(BONES).total_mass)
+
+
+# --- best non-negative forces -----------------------------------------------------------------
+
+
+def _quat(axis_angle: list[float]) -> np.ndarray:
+    return quat_exp(torch.as_tensor(axis_angle, dtype=torch.float64)).numpy()
+
+
+def _posed(m: dict[str, np.ndarray], pose: str) -> dict[str, np.ndarray]:
+    """``rest``; ``yawed`` (the whole body turned 40 degrees about z); ``bent`` (turned, the
+    pelvis pitched 20 degrees forward, the hips pitched back so the legs stay vertical), soles
+    on the ground."""
+    if pose == "rest":
+        return m
+    m = {k: v.copy() for k, v in m.items()}
+    yaw = _quat([0.0, 0.0, math.radians(40)])
+    m["root_quat"][:] = yaw
+    if pose == "bent":
+        pitch = math.radians(20)
+        m["root_quat"][:] = quat_mul(torch.as_tensor(yaw), torch.as_tensor(_quat([pitch, 0, 0])))
+        for hip in (
+            skeleton.JOINT_NAMES.index("left_hip"),
+            skeleton.JOINT_NAMES.index("right_hip"),
+        ):
+            m["local_quat"][:, hip - 1] = _quat([-pitch, 0.0, 0.0])
+    m["root_pos"][:, 2] -= pl.contact_points_from_motion(**m)[..., 2].min()  # back on the ground
+    return m
+
+
+@pytest.mark.parametrize("pose", ["rest", "yawed", "bent"])
+def test_standing_still_best_forces_carry_the_weight_under_the_com(pose):
+    m = _posed(_rest_motion(12), pose)
+    # the legs stay vertical: the soles stay flat on the ground
+    np.testing.assert_allclose(pl.contact_points_from_motion(**m)[..., 2], 0.0, atol=1e-12)
+    best = pl.best_nonnegative_forces(**m, fps=FPS)
+    inner = slice(1, -1)
+    assert np.isnan(best.residual_per_kg[[0, -1]]).all() and np.isnan(best.forces[[0, -1]]).all()
+    assert np.abs(best.residual_per_kg[inner]).max() < 1e-8
+    f = best.forces[inner]
+    assert (f[..., 2] >= 0).all()
+    # the friction pyramid (mu = 1, 4 edges) sits inside the cone
+    assert (np.linalg.norm(f[..., :2], axis=-1) <= f[..., 2] + 1e-9).all()
+    np.testing.assert_allclose(f[..., 2].sum(-1), _mass() * G, rtol=1e-9)
+    np.testing.assert_allclose(f[..., :2].sum(1), 0.0, atol=1e-6)
+    cop = pl.center_of_pressure(f, pl.contact_points_from_motion(**m)[inner], 1.0)
+    np.testing.assert_allclose(cop, _com(m)[inner, :2], atol=1e-9)
+    assert pl.root_residual_N_per_kg(best.residual_per_kg) < 1e-8
+
+
+def test_static_body_in_the_air_keeps_gravity_as_its_residual():
+    m = _rest_motion(10, lift_m=1.0)
+    best = pl.best_nonnegative_forces(**m, fps=FPS)
+    assert not best.allowed.any()
+    np.testing.assert_allclose(best.forces[1:-1], 0.0)
+    assert pl.root_residual_N_per_kg(best.residual_per_kg) == pytest.approx(G, rel=1e-9)
+    # in the root frame (identity here) the unexplained force points up: the missing support
+    np.testing.assert_allclose(best.residual_per_kg[1:-1, :3], [[0.0, 0.0, G]] * 8, atol=1e-9)
+    # without the height restriction the feet in the air would "explain" the hovering
+    free = pl.best_nonnegative_forces(**m, fps=FPS, max_height_m=None)
+    assert pl.root_residual_N_per_kg(free.residual_per_kg) < 1e-8
+
+
+def test_free_fall_has_zero_residual_without_forces():
+    m = _rest_motion(15, lift_m=2.0)
+    time = np.arange(15) / FPS
+    m["root_pos"][:, 2] -= 0.5 * G * time**2  # falls from 2 m: 0.96 m in 0.28 s, still airborne
+    best = pl.best_nonnegative_forces(**m, fps=FPS)
+    assert not best.allowed.any()
+    assert pl.root_residual_N_per_kg(best.residual_per_kg) < 1e-8
+    assert pl.root_residual_torque_Nm_per_kg(best.residual_per_kg) < 1e-8
+
+
+def test_too_fast_a_horizontal_push_is_bounded_by_friction_and_locally_optimal():
+    """Sliding the standing body at 1.5 g: with mu = 1 the feet give at most |F_x| <= F_z, so
+    ||residual force|| >= (a - g) / sqrt(2); and no feasible change of the forces lowers the
+    residual computed by physmotion.dynamics itself (checks the NNLS's linear model)."""
+    t, acc = 9, 1.5 * G
+    m = _rest_motion(t)
+    m["root_pos"][:, 0] += 0.5 * acc * (np.arange(t) / FPS) ** 2
+    best = pl.best_nonnegative_forces(**m, fps=FPS, max_height_m=None)
+    force_norm = np.linalg.norm(best.residual_per_kg[1:-1, :3], axis=-1)
+    assert (force_norm >= (acc - G) / math.sqrt(2) - 1e-9).all()
+
+    def objective(forces: np.ndarray) -> np.ndarray:
+        r = pl.root_residual_per_kg(**m, fps=FPS, forces=forces)
+        return (r[1:-1] ** 2).sum(-1)
+
+    base = objective(np.nan_to_num(best.forces))
+    np.testing.assert_allclose(base, (best.residual_per_kg[1:-1] ** 2).sum(-1), rtol=1e-12)
+    rng = np.random.default_rng(0)
+    edges = pl.pyramid_edges()
+    for _ in range(20):
+        delta = np.einsum("tik,kc->tic", rng.random((t, 8, 4)), edges) * 5.0  # adds force
+        assert (objective(np.nan_to_num(best.forces) + delta) >= base - 1e-9).all()
+
+
+def test_pyramid_edges_lie_on_the_cone():
+    e = pl.pyramid_edges(mu=0.5, n=4)
+    np.testing.assert_allclose(
+        e, [[0.5, 0, 1], [0, 0.5, 1], [-0.5, 0, 1], [0, -0.5, 1]], atol=1e-15
+    )
+    with pytest.raises(ValueError, match="3 edges"):
+        pl.pyramid_edges(n=2)
+
+
+# --- residual, penetration, labels, skate -----------------------------------------------------
+
+
+def test_residual_means_skip_the_end_frames():
+    r = np.full((4, 6), np.nan)
+    r[1] = [3.0, 4.0, 0.0, 0.0, 0.0, 1.0]
+    r[2] = [0.0, 0.0, 1.0, 0.0, 2.0, 0.0]
+    assert pl.root_residual_N_per_kg(r) == pytest.approx(3.0)
+    assert pl.root_residual_torque_Nm_per_kg(r) == pytest.approx(1.5)
+    assert math.isnan(pl.root_residual_N_per_kg(np.full((2, 6), np.nan)))
+
+
+def test_penetration_of_hand_made_points():
+    pts = np.zeros((2, 8, 3))
+    pts[..., 2] = 0.05
+    pts[0, 0, 2] = -0.01
+    pts[1, 5, 2] = -0.03
+    pts[1, 6, 2] = 0.0  # on the ground is not below it
+    assert pl.penetration_mm(pts) == pytest.approx(20.0)
+    assert pl.penetration_max_mm(pts) == pytest.approx(30.0)
+    assert pl.penetration_frac(pts) == pytest.approx(2 / 16)
+    above = np.full((3, 8, 3), 0.01)
+    assert pl.penetration_mm(above) == 0.0 and pl.penetration_max_mm(above) == 0.0
+    assert pl.penetration_frac(above) == 0.0
+    # a raised ground: the same points are 40 mm and 60 mm below z = 0.03
+    assert pl.penetration_max_mm(pts, ground_z=0.03) == pytest.approx(60.0)
+
+
+def test_gt_contact_labels_of_a_hand_made_trajectory():
+    t = 6
+    pts = np.zeros((t, 8, 3))
+    pts[:, 0, 2] = 0.01  # low and still: contact
+    pts[:, 1, 2] = 0.05  # still but too high
+    pts[:, 2, 2] = 0.01
+    pts[:, 2, 0] = np.arange(t) * 0.01  # low but 0.5 m/s
+    pts[:, 3, 2] = -0.02  # below the ground, still: contact
+    pts[:, 4, 2] = 0.01
+    pts[:, 4, 1] = np.arange(t) * 0.002  # low, 0.1 m/s: contact
+    pts[:, 5:, 2] = 0.5
+    lab = pl.gt_contact_labels(pts, FPS, height_m=0.03, speed_mps=0.2)
+    assert lab.shape == (t, 8)
+    assert lab[:, [0, 3, 4]].all() and not lab[:, [1, 2, 5, 6, 7]].any()
+    assert pl.gt_contact_frac(lab) == pytest.approx(3 / 8)
+
+
+def test_foot_skate_counts_only_frame_pairs_in_contact():
+    t = 5
+    pts = np.zeros((t, 8, 3))
+    pts[:, 0, 0] = np.arange(t) * 0.002  # 2 mm per frame along x
+    pts[:, 1, :2] = np.arange(t)[:, None] * np.array([0.003, 0.004])  # 5 mm per frame
+    lab = np.zeros((t, 8), dtype=bool)
+    lab[:, 0] = True  # 4 pairs of 2 mm
+    lab[:2, 1] = True  # 1 pair of 5 mm
+    lab[3, 1] = True  # isolated frame: no pair
+    assert pl.foot_skate_mm(pts, lab) == pytest.approx((4 * 2.0 + 5.0) / 5)
+    assert math.isnan(pl.foot_skate_mm(pts, np.zeros((t, 8), dtype=bool)))
+
+
+# --- force checks -----------------------------------------------------------------------------
+
+
+def test_friction_and_cap_violations_of_hand_made_forces():
+    weight = 700.0
+    f = np.zeros((2, 8, 3))
+    f[..., 2] = 100.0
+    f[0, 0] = [60.0, 80.0, 100.0]  # ||f_t|| = 100 = mu f_n: on the cone
+    f[0, 1] = [120.0, 160.0, 100.0]  # ||f_t|| = 200: 100 N outside
+    f[1, 2] = [0.0, 30.0, 20.0]  # 10 N outside
+    f[1, 3] = [0.0, 0.0, 800.0]  # 100 N over the cap
+    f[1, 4] = [0.0, 0.0, -5.0]  # pulls
+    assert pl.normal_force_min_N(f) == pytest.approx(-5.0)
+    # the pulling point is outside the cone too (0 - (-5) = 5 N)
+    assert pl.friction_violation_frac(f, mu=1.0, tol_N=1.0) == pytest.approx(3 / 16)
+    assert pl.friction_violation_frac(f, mu=1.0, tol_N=20.0) == pytest.approx(1 / 16)
+    assert pl.friction_violation_max_N(f, mu=1.0) == pytest.approx(100.0)
+    assert pl.friction_violation_max_N(f, mu=2.0) == pytest.approx(10.0)  # 200 - 2 * 100 = 0
+    assert pl.force_cap_violation_frac(f, weight, tol_N=1.0) == pytest.approx(1 / 16)
+    assert pl.force_cap_violation_max_N(f, weight) == pytest.approx(100.0)
+    ok = np.zeros((3, 8, 3))
+    ok[..., 2] = 10.0
+    assert (
+        pl.friction_violation_max_N(ok) == 0.0 and pl.force_cap_violation_max_N(ok, weight) == 0.0
+    )
+    nan_frames = np.full((3, 8, 3), np.nan)
+    assert math.isnan(pl.normal_force_min_N(nan_frames))
+    assert math.isnan(pl.friction_violation_frac(nan_frames))
+
+
+def test_swing_load_fraction():
+    weight = 800.0
+    t = 4
+    lab = np.zeros((t, 8), dtype=bool)
+    lab[:, :4] = True  # left foot in contact throughout
+    lab[:2, 4] = True  # right foot: one point in contact in frames 0, 1, swing in 2, 3
+    f = np.zeros((t, 8, 3))
+    f[:, :4, 2] = 150.0  # load on the stance foot does not count
+    f[:, 4:, 2] = 20.0  # 80 N on the right foot (10% bw)
+    f[3, 5, 2] = -40.0  # pulling does not offset the load: max(f_z, 0)
+    np.testing.assert_array_equal(pl.swing_feet(lab), [[0, 0], [0, 0], [0, 1], [0, 1]])
+    assert pl.swing_load_frac_bw(f, lab, weight) == pytest.approx((0.1 + 60 / 800) / 4)
+
+
+def _square_points(t: int) -> np.ndarray:
+    """Left foot's 4 points on the unit square at the origin, the right foot's at x in [3, 4]."""
+    sq = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    pts = np.zeros((t, 8, 3))
+    pts[:, :4, :2] = sq
+    pts[:, 4:, :2] = sq + np.array([3.0, 0.0])
+    return pts
+
+
+def test_cop_inside_and_outside_a_known_square():
+    weight = 1000.0
+    t = 6
+    pts = _square_points(t)
+    lab = np.zeros((t, 8), dtype=bool)
+    lab[:, :4] = True  # support: the left unit square
+    f = np.zeros((t, 8, 3))
+    f[0, :4, 2] = 250.0  # CoP at (0.5, 0.5): inside
+    f[1, 0, 2], f[1, 4, 2] = 500.0, 500.0  # CoP at (1.5, 0): outside by 0.5 m
+    f[2, 1, 2], f[2, 4, 2] = 990.0, 10.0  # CoP at (1.02, 0): outside by 2 cm
+    f[3, 1, 2], f[3, 4, 2] = 997.0, 3.0  # CoP at (1.006, 0): within the 1 cm margin
+    f[4, :4, 2] = 10.0  # 40 N < 5% bw: not scored
+    f[5, 2, 2], f[5, 3, 2] = 400.0, 400.0  # CoP at (0.5, 1): on the edge
+    cop = pl.center_of_pressure(f, pts, 0.05 * weight)
+    np.testing.assert_allclose(cop[0], [0.5, 0.5])
+    np.testing.assert_allclose(cop[1], [1.5, 0.0])
+    assert np.isnan(cop[4]).all()
+    inside = pl.cop_inside_support(f, pts, lab, weight)
+    np.testing.assert_array_equal(inside[[0, 1, 2, 3, 5]], [1.0, 0.0, 0.0, 1.0, 1.0])
+    assert np.isnan(inside[4])
+    assert pl.cop_inside_support_frac(f, pts, lab, weight) == pytest.approx(3 / 5)
+    # frames without GT contact have no support at all; no scored frame at all is n/a
+    assert pl.cop_inside_support_frac(f[:1], pts[:1], np.zeros((1, 8), bool), weight) == 0.0
+    assert math.isnan(pl.cop_inside_support_frac(f[4:5], pts[4:5], lab[4:5], weight))
+
+
+def test_convex_hull_and_degenerate_support():
+    hull = pl.convex_hull_2d(np.array([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1], [1, 0]]))
+    assert len(hull) == 4
+    assert pl.distance_to_polygon(np.array([1.0, 1.0]), hull) == 0.0
+    assert pl.distance_to_polygon(np.array([3.0, 1.0]), hull) == pytest.approx(1.0)
+    assert pl.distance_to_polygon(np.array([3.0, 3.0]), hull) == pytest.approx(math.sqrt(2))
+    seg = pl.convex_hull_2d(np.array([[0, 0], [1, 0], [2, 0]]))  # collinear: a segment
+    assert len(seg) == 2
+    assert pl.distance_to_polygon(np.array([1.0, 0.5]), seg) == pytest.approx(0.5)
+    point = pl.convex_hull_2d(np.ones((3, 2)))  # three times the same point
+    assert len(point) == 1 and pl.distance_to_polygon(np.array([1.0, 0.0]), point) == 1.0
+    assert pl.distance_to_polygon(np.zeros(2), pl.convex_hull_2d(np.zeros((0, 2)))) == math.inf
+
+
+# --- evaluation -------------------------------------------------------------------------------
+
+META = {"dataset": "toy", "subject": "s1", "sequence": "q1", "split": "val", "chunk": "c00"}
+
+
+def _write_motion(path, stage, m, action, extra=None, attrs=None):
+    joints, glob = kinematics.forward_kinematics_np(
+        m["root_pos"], m["root_quat"], m["local_quat"], m["bone_lengths"]
+    )
+    motion = {**m, "joints": joints, "global_quat": glob}
+    datasets = motion_datasets(motion)
+    datasets.update(extra or {})
+    write_artifact(
+        path,
+        stage,
+        FPS,
+        datasets,
+        config={"ground_offset_m": 0.0},
+        attrs={**META, "action": action, **(attrs or {})},
+        float64=list(datasets),
+    )
+
+
+def _chunk(tmp_path, action="standing", stored_residual=None):
+    t = 20
+    gt = _rest_motion(t)
+    _write_motion(tmp_path / "ingest.h5", "ingest", gt, action)
+    kin = {k: v.copy() for k, v in gt.items()}
+    kin["root_pos"][:, 2] -= 0.004  # sinks 4 mm: every point-frame penetrates
+    kin["root_pos"][:, 0] += np.arange(t) * 0.001  # slides 1 mm per frame
+    _write_motion(tmp_path / "kinfit.h5", "kinfit", kin, action)
+    mass = _mass()
+    forces = np.zeros((t, 8, 3))
+    forces[:, :, 2] = mass * G / 8  # the weight on 8 points, CoP at the foot-box centres
+    forces[:, 0, 0] = 1.5 * forces[:, 0, 2]  # one point outside its friction cone
+    extra = {
+        "contact/forces": (forces, "N"),
+        "contact/points": (pl.contact_points_from_motion(**gt), "m"),
+    }
+    if stored_residual is not None:
+        extra["dynamics/root_residual"] = (stored_residual, "N/kg, N m/kg")
+    _write_motion(tmp_path / "physfit.h5", "physfit", gt, action, extra, {"body_mass_kg": mass})
+    stages = {s: str(tmp_path / f"{s}.h5") for s in ("kinfit", "physfit")}
+    return tmp_path / "ingest.h5", stages
+
+
+def test_evaluate_chunk_columns_and_nan_pattern(tmp_path):
+    gt_path, stages = _chunk(tmp_path)
+    table = evaluation.evaluate_chunk(gt_path, stages, {"contact_height_m": 0.03})
+    assert list(table["stage"]) == ["gt", "kinfit", "physfit"]
+    for col in ("residual_forces", *pl.PLAUSIBILITY_NAMES, "mpjpe_mm"):
+        assert col in table
+    rows = table.set_index("stage")
+    assert list(rows["residual_forces"]) == ["best_nonneg", "best_nonneg", "estimated"]
+    assert rows.loc["gt", ["mpjpe_mm", "root_err_mm"]].isna().all()
+    assert rows.loc["kinfit", "root_err_mm"] == pytest.approx(np.hypot(4.0, np.arange(20)).mean())
+    # ground truth standing still on the ground: supported, no penetration, no skate
+    assert rows.loc["gt", "root_residual_N_per_kg"] < 1e-4
+    assert rows.loc["gt", "penetration_mm"] == 0.0 and rows.loc["gt", "foot_skate_mm"] < 1e-6
+    assert rows.loc["gt", "gt_contact_frac"] == 1.0
+    assert rows.loc["kinfit", "penetration_frac"] == 1.0
+    assert rows.loc["kinfit", "penetration_mm"] == pytest.approx(4.0, abs=1e-3)
+    assert rows.loc["kinfit", "foot_skate_mm"] == pytest.approx(1.0, abs=1e-6)
+    force_cols = list(pl.FORCE_CHECK_NAMES[:-1])
+    assert rows.loc[["gt", "kinfit"], force_cols].isna().all().all()
+    phys = rows.loc["physfit"]
+    assert phys[force_cols].notna().all()
+    assert phys["normal_force_min_N"] == pytest.approx(_mass() * G / 8, rel=1e-6)
+    assert phys["friction_violation_frac"] == pytest.approx(1 / 8)
+    assert phys["friction_violation_max_N"] == pytest.approx(0.5 * _mass() * G / 8, rel=1e-6)
+    assert phys["force_cap_violation_frac"] == 0.0 and phys["swing_load_frac_bw"] == 0.0
+    assert phys["cop_inside_support_frac"] == 1.0 and phys["cop_frames"] == 20
+    # these forces hold the weight but push sideways: the residual (computed) sees the push
+    push = 1.5 * G / 8  # N/kg along -x in the root frame
+    assert phys["root_residual_N_per_kg"] == pytest.approx(push, rel=1e-3)
+
+
+def test_a_stored_residual_is_used_and_non_standing_skips_the_cop(tmp_path):
+    stored = np.full((20, 6), np.nan)
+    stored[1:-1] = [0.0, 3.0, 4.0, 1.0, 0.0, 0.0]
+    gt_path, stages = _chunk(tmp_path, action="walking", stored_residual=stored)
+    rows = evaluation.evaluate_chunk(gt_path, stages).set_index("stage")
+    assert rows.loc["physfit", "root_residual_N_per_kg"] == pytest.approx(5.0)
+    assert rows.loc["physfit", "root_residual_torque_Nm_per_kg"] == pytest.approx(1.0)
+    assert math.isnan(rows.loc["physfit", "cop_inside_support_frac"])
+    assert rows.loc["physfit", "cop_frames"] == 0
+
+
+def test_summary_is_nan_aware_and_markdown_prints_na(tmp_path):
+    gt_path, stages = _chunk(tmp_path)
+    per_chunk = evaluation.evaluate_chunk(gt_path, stages)
+    other = per_chunk.copy()
+    other["chunk"] = "c01"
+    other["frames"] = 60
+    other.loc[other["stage"] == "physfit", "friction_violation_frac"] = np.nan
+    other["penetration_max_mm"] = 99.0
+    table = evaluation.summarize(pd.concat([per_chunk, other], ignore_index=True))
+    row = table[(table["action"] == "all") & (table["stage"] == "physfit")].iloc[0]
+    assert row["frames"] == 80 and row["chunks"] == 2
+    assert row["friction_violation_frac"] == pytest.approx(1 / 8)  # only the chunk with a value
+    assert row["penetration_max_mm"] == 99.0  # a maximum, not a mean
+    kin = table[(table["action"] == "all") & (table["stage"] == "kinfit")].iloc[0]
+    assert math.isnan(kin["normal_force_min_N"])
+    text = evaluation.markdown_tables(table, "toy", FPS, {"friction_mu": 1.0})
+    est, phys = text.split("# Physics plausibility")
+    assert "| kinfit |" in est and "| gt |" not in est
+    assert "| gt | 80 | best_nonneg |" in phys and "n/a" in phys
+    assert "best non-negative forces" in phys
+    assert "## split `val`, action `standing`" in phys
+
+
+def test_nan_weighted_mean():
+    assert evaluation.nan_weighted_mean(np.array([1.0, np.nan, 3.0]), np.array([1, 5, 3])) == 2.5
+    assert math.isnan(evaluation.nan_weighted_mean(np.array([np.nan]), np.array([1.0])))
+    assert evaluation.nan_weighted_mean(np.array([0.0, 0.0]), np.array([0.0, 0.0])) == 0.0
