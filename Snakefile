@@ -1,5 +1,5 @@
 # physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
-# Stages: ingest -> keypoints -> ik -> smooth -> kinfit -> evaluate (later: physfit, synthesis);
+# Stages: ingest -> keypoints -> ik -> smooth -> kinfit -> physfit -> evaluate (later: synthesis);
 # fitted resources: shape_space (train subjects' skeletons), pose_prior (their rotations).
 import os
 
@@ -15,6 +15,7 @@ include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/shape_space.smk"
 include: "workflow/rules/pose_prior.smk"
 include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their paths)
+include: "workflow/rules/physfit.smk"
 
 
 rule all:
@@ -22,6 +23,7 @@ rule all:
     input:
         all_chunk_outputs("smooth.h5"),
         all_chunk_outputs("kinfit.h5"),
+        all_chunk_outputs("physfit.h5"),
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
         SHAPE_SPACE,

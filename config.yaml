@@ -99,6 +99,38 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
     w_pacc: 1.0e-3            # Table 6: 0.15 (with SI accelerations it dominates and shrinks the body)
     w_thetaacc: 1.0e-4
 
-evaluate:
-  contact_height_m: 0.03
-  contact_speed_mps: 0.2
+physfit:                      # physics fit (docs/physfit.md): + inverse dynamics, soft contacts, contact forces
+  init: kinfit                # start from the kinematic fit (kinfit) | the smoothed motion (smooth: ablation)
+  iterations: 500             # L-BFGS iterations (paper 500), a fresh L-BFGS memory
+  history_size: 100
+  lr: 1.0
+  tolerance_grad: 1.0e-7
+  tolerance_change: 1.0e-9
+  force_knot_every: 8         # frames between the contact forces' spline knots
+  force_param_scale: 30.0     # forces = softplus/linear of (this x spline): balances L-BFGS (docs/physfit.md)
+  force_warmup_iterations: 100  # L-BFGS iterations on the forces alone (motion held) before the joint fit
+  k1: 10.0                    # contact variable c = (tanh(k1 |f~| - k2) + 1) / 2 (eq. 5)
+  k2: 3.0
+  mu: 1.0                     # friction coefficient
+  k_margin_m: 0.0             # penetration margin (eq. 6)
+  force_init_height_m: 0.25   # initial forces: body weight on the points below this ...
+  force_init_band_m: 0.03     # ... and within this of the frame's lowest point
+  fd_scheme: paper            # finite differences: paper (semi-implicit Euler) | central
+  progress: true
+  log_every: 50
+  weights:                    # SI units, per kg, means over frames; tuned on train (docs/physfit.md)
+    w_dynamics: 5.0           # Table 6: 50
+    w_e: 200.0
+    w_edot: 5.0               # Table 6: 50
+    w_pen: 100.0
+    w_mu: 0.1                 # Table 6: 1
+    w_cap: 0.1
+  kinematic_weights:          # overrides of kinfit.weights for this stage
+    w_pacc: 0.15              # Table 6's value (kinfit: 1e-3): holds the motion against the dynamics
+    w_thetaacc: 1.0e-3        # Table 6: 1e-4
+
+evaluate:                     # metrics (docs/metrics.md)
+  contact_height_m: 0.03      # GT contact label: contact point under 3 cm above the ground ...
+  contact_speed_mps: 0.2      # ... and slower than 0.2 m/s (foot skate, swing load, CoP)
+  best_forces_max_height_m: 0.1  # stages without forces: only points this low may push (residual with the best forces)
+  friction_mu: 1.0            # friction coefficient of the best forces' pyramid and of the friction check (SPEC mu)

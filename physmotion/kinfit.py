@@ -435,6 +435,20 @@ class KinematicModel(torch.nn.Module):
         return Motion(root_pos, root_quat, yaw, xy, local, bones, joints, glob)
 
 
+def motion_arrays(m: Motion) -> dict[str, np.ndarray]:
+    """A model motion as numpy arrays for the artifact (quaternions sign-continuous)."""
+    return {
+        "root_pos": m.root_pos.detach().numpy(),
+        "root_quat": quat_make_continuous(m.root_quat.detach(), dim=0).numpy(),
+        "local_quat": quat_make_continuous(m.local_quat.detach(), dim=0).numpy(),
+        "global_quat": quat_make_continuous(m.global_quat.detach(), dim=0).numpy(),
+        "bone_lengths": m.bone_lengths.detach().numpy(),
+        "joints": m.joints.detach().numpy(),
+        "yaw": m.yaw.detach().numpy(),
+        "xy_quat": quat_make_continuous(m.xy_quat.detach(), dim=0).numpy(),
+    }
+
+
 def _tilt(offset_xy: Tensor) -> Tensor:
     return torch.cat([offset_xy, torch.zeros_like(offset_xy[..., :1])], dim=-1)
 
@@ -744,38 +758,31 @@ class KinfitResult:
     info: dict[str, Any]
 
 
-def fit_kinematics(
+@dataclass
+class FitSetup:
+    """A model at the fit's starting point and its kinematic loss (:func:`prepare_fit`)."""
+
+    model: KinematicModel
+    loss: KinfitLoss
+    base: InitialMotion
+    info: dict[str, Any]
+
+
+def prepare_fit(
     init: InitialMotion,
     det: Detections,
     shape_space: ShapeSpace,
     pose_prior: PosePrior | None,
     fps: float,
-    config: Mapping[str, Any] | None = None,
-    log: logging.Logger | None = None,
-    desc: str = "kinfit",
-) -> KinfitResult:
-    """Fit one chunk (module docstring). ``config``: the ``kinfit`` section (see
-    :data:`DEFAULT_CONFIG`).
-
-    Raises:
-        InputError: detections with no counted keypoint, mismatched frame counts, a
-            non-finite initial loss, or a non-finite result (nothing is returned then).
-    """
-    log = log or _LOG
-    cfg = resolve_config(config)
-    n = init.n_frames
-    if det.n_frames != n:
-        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
-    if n < 2:
-        raise InputError(f"{desc}: need at least 2 frames, got {n}")
+    cfg: Mapping[str, Any],
+    log: logging.Logger,
+    desc: str,
+) -> FitSetup:
+    """The initial body, the base motion moved for it, ``s0``, the model and ``L_kin``
+    (module docstring, "Initial body"); ``cfg`` a resolved ``kinfit`` config."""
+    knot_every = int(cfg["knot_every"])
     min_conf = float(cfg["min_confidence"])
     n2d, n3d = count_keypoints(det, min_conf)
-    if n2d == 0 and n3d == 0:
-        raise InputError(
-            f"{desc}: no keypoint has confidence >= {min_conf} and finite coordinates; "
-            "nothing to fit (lower kinfit.min_confidence or check the detections)"
-        )
-    knot_every = int(cfg["knot_every"])
 
     # Initial body and the base motion moved for it.
     det_lengths = None
@@ -824,7 +831,7 @@ def fit_kinematics(
         "%s: %d frames, %d knots, %d parameters; initial body: mean bone %.4f m (IK %.4f m, "
         "size ratio %.4f), s0 %.4f; counted keypoints 2D %d, 3D %d",
         desc,
-        n,
+        init.n_frames,
         model.root_offset.n_knots,
         sum(p.numel() for p in model.parameters()),
         float(bones0.mean()),
@@ -834,6 +841,53 @@ def fit_kinematics(
         n2d,
         n3d,
     )
+    return FitSetup(
+        model,
+        loss,
+        base,
+        {
+            "size_ratio_init": ratio,
+            "beta_init": beta0.numpy().tolist(),
+            "scale_init": scale0,
+            "counted_keypoints_2d": n2d,
+            "counted_keypoints_3d": n3d,
+        },
+    )
+
+
+def fit_kinematics(
+    init: InitialMotion,
+    det: Detections,
+    shape_space: ShapeSpace,
+    pose_prior: PosePrior | None,
+    fps: float,
+    config: Mapping[str, Any] | None = None,
+    log: logging.Logger | None = None,
+    desc: str = "kinfit",
+) -> KinfitResult:
+    """Fit one chunk (module docstring). ``config``: the ``kinfit`` section (see
+    :data:`DEFAULT_CONFIG`).
+
+    Raises:
+        InputError: detections with no counted keypoint, mismatched frame counts, a
+            non-finite initial loss, or a non-finite result (nothing is returned then).
+    """
+    log = log or _LOG
+    cfg = resolve_config(config)
+    n = init.n_frames
+    if det.n_frames != n:
+        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
+    if n < 2:
+        raise InputError(f"{desc}: need at least 2 frames, got {n}")
+    min_conf = float(cfg["min_confidence"])
+    n2d, n3d = count_keypoints(det, min_conf)
+    if n2d == 0 and n3d == 0:
+        raise InputError(
+            f"{desc}: no keypoint has confidence >= {min_conf} and finite coordinates; "
+            "nothing to fit (lower kinfit.min_confidence or check the detections)"
+        )
+    setup = prepare_fit(init, det, shape_space, pose_prior, fps, cfg, log, desc)
+    model, loss = setup.model, setup.loss
     result = run_lbfgs(
         model,
         lambda: loss(model),
@@ -849,16 +903,7 @@ def fit_kinematics(
     )
     with torch.no_grad():
         m = model()
-    motion = {
-        "root_pos": m.root_pos.numpy(),
-        "root_quat": quat_make_continuous(m.root_quat, dim=0).numpy(),
-        "local_quat": quat_make_continuous(m.local_quat, dim=0).numpy(),
-        "global_quat": quat_make_continuous(m.global_quat, dim=0).numpy(),
-        "bone_lengths": m.bone_lengths.numpy(),
-        "joints": m.joints.numpy(),
-        "yaw": m.yaw.numpy(),
-        "xy_quat": quat_make_continuous(m.xy_quat, dim=0).numpy(),
-    }
+    motion = motion_arrays(m)
     beta = model.beta.detach().numpy().copy()
     scale = float(model.scale.detach())
     bad = [k for k, v in motion.items() if not np.isfinite(v).all()]
@@ -889,15 +934,9 @@ def fit_kinematics(
         scale=scale,
         splines=splines,
         knots=model.root_offset.knots.numpy().astype(np.int64),
-        base_root_pos=base.root_pos.numpy(),
+        base_root_pos=setup.base.root_pos.numpy(),
         optim=result,
-        info={
-            "size_ratio_init": ratio,
-            "beta_init": beta0.numpy().tolist(),
-            "scale_init": scale0,
-            "counted_keypoints_2d": n2d,
-            "counted_keypoints_3d": n3d,
-        },
+        info=setup.info,
     )
 
 

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: physmotion workflow configuration (config.yaml and the overlays in config/)
 type: object
 additionalProperties: false
-required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, pose_prior, kinfit, evaluate]
+required: [results, fps, chunk_frames, min_frames, datasets, ingest, keypoints, ik, smooth, shape_space, pose_prior, kinfit, physfit, evaluate]
 properties:
   results: {type: string, description: folder every artifact is written under}
   fps: {type: number, exclusiveMinimum: 0, description: working frame rate}
@@ -162,9 +162,58 @@ properties:
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
 
+  physfit:
+    type: object
+    additionalProperties: false
+    description: physics fit (docs/physfit.md); every key has a default in physmotion.physfit.DEFAULT_CONFIG
+    properties:
+      init: {enum: [kinfit, smooth], description: "start from the kinematic fit, or from the smoothed motion (ablation)"}
+      iterations: {type: integer, minimum: 0, description: "L-BFGS iterations (paper: 500)"}
+      history_size: {type: integer, minimum: 1}
+      lr: {type: number, exclusiveMinimum: 0}
+      tolerance_grad: {type: number, minimum: 0}
+      tolerance_change: {type: number, minimum: 0}
+      force_knot_every: {type: integer, minimum: 1, description: frames between the contact forces' spline knots}
+      force_param_scale: {type: number, exclusiveMinimum: 0, description: the force spline's parameters are scaled by this (L-BFGS conditioning)}
+      force_warmup_iterations: {type: integer, minimum: 0, description: L-BFGS iterations on the forces alone before the joint fit}
+      k1: {type: number, exclusiveMinimum: 0, description: contact variable stiffness (eq. 5)}
+      k2: {type: number, description: contact variable offset (eq. 5)}
+      mu: {type: number, minimum: 0, description: friction coefficient}
+      k_margin_m: {type: number, minimum: 0, description: penetration margin (m)}
+      force_init_height_m: {type: number, minimum: 0}
+      force_init_band_m: {type: number, minimum: 0}
+      fd_scheme: {enum: [paper, central]}
+      progress: {type: boolean}
+      log_every: {type: integer, minimum: 0}
+      weights:
+        type: object
+        additionalProperties: false
+        description: physics loss weights (SI units, per kg; docs/physfit.md)
+        properties:
+          w_dynamics: {type: number, minimum: 0}
+          w_e: {type: number, minimum: 0}
+          w_edot: {type: number, minimum: 0}
+          w_pen: {type: number, minimum: 0}
+          w_mu: {type: number, minimum: 0}
+          w_cap: {type: number, minimum: 0}
+      kinematic_weights:
+        type: object
+        additionalProperties: false
+        description: overrides of kinfit.weights for the physics fit
+        properties:
+          w_2d: {type: number, minimum: 0}
+          w_3d: {type: number, minimum: 0}
+          w_scale: {type: number, minimum: 0}
+          w_beta: {type: number, minimum: 0}
+          w_gmm: {type: number, minimum: 0}
+          w_pacc: {type: number, minimum: 0}
+          w_thetaacc: {type: number, minimum: 0}
+
   evaluate:
     type: object
     additionalProperties: false
     properties:
-      contact_height_m: {type: number, exclusiveMinimum: 0}
-      contact_speed_mps: {type: number, exclusiveMinimum: 0}
+      contact_height_m: {type: number, exclusiveMinimum: 0, description: "GT contact label: a contact point's GT height above the ground is under this (m)"}
+      contact_speed_mps: {type: number, exclusiveMinimum: 0, description: "GT contact label: and its GT speed is under this (m/s)"}
+      best_forces_max_height_m: {type: number, minimum: 0, default: 0.1, description: "stages without forces: contact points at most this high above the ground may push in the best non-negative forces of the root residual (m)"}
+      friction_mu: {type: number, exclusiveMinimum: 0, default: 1.0, description: friction coefficient of the best forces' friction pyramid and of the friction-cone check}

@@ -1,0 +1,684 @@
+"""The physics fit (paper sections 3.3.1-3.3.3, eq. 1-6, Table 2; Table 3 "Ours (dyn)").
+
+The kinematic fit's motion (``kinfit.h5``) is refined by minimising, with a fresh L-BFGS
+(memory cleared, SPEC "L-BFGS") in float64, ::
+
+    L = L_kin + w_dynamics L_dyn + w_e L_e + w_edot L_edot + w_pen L_pen + w_mu L_mu
+        + w_cap L_cap
+
+(``physmotion.physics_losses``; ``L_kin`` of ``physmotion.kinfit``) over the motion's spline
+offsets, ``beta``, ``s`` and the contact forces.
+
+**Motion**: a :class:`physmotion.kinfit.KinematicModel` whose base motion is the kinematic
+fit's result (offsets zero at the start, so the fit starts exactly where kinfit stopped), or,
+for the ablation ``init: smooth``, the kinematic fit's own starting point built from
+``smooth.h5`` (``kinfit.prepare_fit``).
+
+**Contact forces** (:class:`ContactForces`; Table 2): the scaled forces ``f~ = f / (m g / 8)``
+of the 8 foot contact points in the world frame, as a Hermite spline with the motion's knots
+(8 points x 3 components), the normal component through a softplus
+(``physics_losses.unilateral_forces``), so it is positive at every frame. Initial forces: at
+every frame the body weight shared equally by the contact points within
+``force_init_band_m`` of the frame's lowest point and below ``force_init_height_m`` (none:
+flight, zero force), the least-squares spline of that in the softplus's parameter.
+
+**Dynamics** (eq. 3): generalised velocities and accelerations of the spline motion by
+supplementary A's finite differences (``physmotion.finite_differences``, frames 1..T-2), the
+body of the current ``beta`` (``physmotion.body``, the mass model of supplementary B), the
+root residual of ``physmotion.dynamics.root_residual`` per unit body mass.
+
+See docs/physfit.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from physmotion import physics_losses as pl
+from physmotion.body import BodyParams, body_params, contact_points_world
+from physmotion.dynamics import GRAVITY, root_residual, tune_malloc
+from physmotion.errors import InputError, reject_unknown_keys
+from physmotion.finite_differences import finite_differences
+from physmotion.io.artifacts import (
+    CAMERA_KEYS,
+    Artifact,
+    artifact_fps,
+    camera_datasets,
+    motion_datasets,
+    sequence_attrs,
+    write_artifact,
+)
+from physmotion.kinfit import (
+    DTYPE,
+    KINFIT_WEIGHT_KEYS,
+    Detections,
+    InitialMotion,
+    KinematicModel,
+    KinfitLoss,
+    Motion,
+    OptimResult,
+    count_keypoints,
+    detection_bone_lengths,
+    initial_beta,
+    motion_arrays,
+    prepare_fit,
+    run_lbfgs,
+)
+from physmotion.kinfit import TERMS as KINFIT_TERMS
+from physmotion.kinfit import resolve_config as resolve_kinfit_config
+from physmotion.losses import DEFAULT_WEIGHTS, weighted_sum
+from physmotion.losses import TERM_UNITS as KIN_TERM_UNITS
+from physmotion.pose_prior import PosePrior
+from physmotion.rotations import Tensor
+from physmotion.shape import ShapeSpace
+from physmotion.splines import HermiteSpline, fit_knots, knot_frames
+
+_LOG = logging.getLogger(__name__)
+
+TERMS: tuple[str, ...] = KINFIT_TERMS + pl.PHYSICS_TERMS
+"""Every loss term of the physics fit, in the order they are reported."""
+
+PHYSFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in pl.PHYSICS_TERMS)
+
+TABLE6_PHYSICS_WEIGHTS: dict[str, float] = {
+    **{k: DEFAULT_WEIGHTS[k] for k in PHYSFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS},
+    "w_cap": 1.0,
+}
+"""Table 6's physics weights and a force-cap weight (not in Table 6) of the same size."""
+
+DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
+    "w_dynamics": 5.0,
+    "w_e": 200.0,
+    "w_edot": 5.0,
+    "w_pen": 100.0,
+    "w_mu": 0.1,
+    "w_cap": 0.1,
+}
+"""The physics weights tuned on the default run's ``train`` chunks (docs/physfit.md): with
+SI units per kg, Table 6's ``w_dynamics`` and ``w_edot`` bend the motion to fit the forces."""
+
+DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {"w_pacc": 0.15, "w_thetaacc": 1e-3}
+"""The physics fit's overrides of ``kinfit.weights``: Table 6's ``w_pacc`` (the kinematic fit
+tuned it down to 1e-3), ``w_thetaacc`` x 10; without them the optimiser buys a lower
+dynamics residual with limb jitter (angular momentum) and sliding feet."""
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "init": "kinfit",
+    "iterations": 500,
+    "history_size": 100,
+    "lr": 1.0,
+    "tolerance_grad": 1e-7,
+    "tolerance_change": 1e-9,
+    "force_knot_every": 8,
+    "force_param_scale": 30.0,
+    "force_warmup_iterations": 100,
+    "k1": pl.K1,
+    "k2": pl.K2,
+    "mu": pl.MU,
+    "k_margin_m": 0.0,
+    "force_init_height_m": 0.25,
+    "force_init_band_m": 0.03,
+    "fd_scheme": "paper",
+    "progress": True,
+    "log_every": 50,
+    "weights": dict(DEFAULT_PHYSICS_WEIGHTS),
+    "kinematic_weights": dict(DEFAULT_KINEMATIC_WEIGHTS),
+}
+"""Defaults of the ``physfit`` config section (the same values as config.yaml).
+``kinematic_weights`` overrides ``kinfit.weights`` for this stage (keys not given: the same)."""
+
+_INITS = ("kinfit", "smooth")
+
+
+def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``DEFAULT_CONFIG`` updated by ``config`` (the two weight maps merged key by key), checked.
+
+    Raises:
+        InputError: an unknown key or weight, or a value out of range, naming ``physfit.<key>``.
+    """
+    config = dict(config or {})
+    reject_unknown_keys(config, DEFAULT_CONFIG, "physfit")
+    cfg = {
+        **DEFAULT_CONFIG,
+        **{k: v for k, v in config.items() if k not in ("weights", "kinematic_weights")},
+        "weights": dict(DEFAULT_CONFIG["weights"]),
+        "kinematic_weights": dict(DEFAULT_CONFIG["kinematic_weights"]),
+    }
+    sections = (("weights", PHYSFIT_WEIGHT_KEYS), ("kinematic_weights", KINFIT_WEIGHT_KEYS))
+    for section, known in sections:
+        given = config.get(section) or {}
+        reject_unknown_keys(given, known, f"physfit.{section}")
+        for wk, wv in given.items():
+            if not (isinstance(wv, (int, float)) and math.isfinite(wv) and wv >= 0):
+                raise InputError(f"config physfit.{section}.{wk} must be >= 0, got {wv!r}")
+            cfg[section][wk] = float(wv)
+    checks = [
+        ("init", cfg["init"] in _INITS),
+        ("iterations", int(cfg["iterations"]) >= 0),
+        ("history_size", int(cfg["history_size"]) >= 1),
+        ("lr", float(cfg["lr"]) > 0),
+        ("tolerance_grad", float(cfg["tolerance_grad"]) >= 0),
+        ("tolerance_change", float(cfg["tolerance_change"]) >= 0),
+        ("force_knot_every", int(cfg["force_knot_every"]) >= 1),
+        ("force_param_scale", float(cfg["force_param_scale"]) > 0),
+        ("force_warmup_iterations", int(cfg["force_warmup_iterations"]) >= 0),
+        ("k1", float(cfg["k1"]) > 0),
+        ("k2", math.isfinite(float(cfg["k2"]))),
+        ("mu", float(cfg["mu"]) >= 0),
+        ("k_margin_m", float(cfg["k_margin_m"]) >= 0),
+        ("force_init_height_m", float(cfg["force_init_height_m"]) >= 0),
+        ("force_init_band_m", float(cfg["force_init_band_m"]) >= 0),
+        ("fd_scheme", cfg["fd_scheme"] in ("paper", "central")),
+    ]
+    for key, ok in checks:
+        if not ok:
+            raise InputError(f"config physfit.{key}: invalid value {cfg[key]!r}")
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact forces
+# ---------------------------------------------------------------------------------------------
+
+
+def initial_scaled_forces(points: Tensor, height_m: float, band_m: float) -> Tensor:
+    """(T, 8, 3) scaled forces carrying the body weight on the points near the ground.
+
+    At each frame, the points within ``band_m`` of the frame's lowest point and below
+    ``height_m`` share ``m g`` equally (scaled: ``8 / n`` each, vertical); a frame with none
+    (flight) gets zero force.
+    """
+    z = points[..., 2]
+    near = (z - z.min(-1, keepdim=True).values <= band_m) & (z <= height_m)
+    n = near.sum(-1, keepdim=True).clamp_min(1)
+    fz = torch.where(near, pl.N_CONTACTS / n.to(points.dtype), torch.zeros_like(z))
+    return torch.stack([torch.zeros_like(fz), torch.zeros_like(fz), fz], dim=-1)
+
+
+class ContactForces(torch.nn.Module):
+    """The scaled contact forces as a spline of free parameters (module docstring)."""
+
+    def __init__(self, initial_scaled: Tensor, knot_every: int, param_scale: float = 1.0):
+        super().__init__()
+        self.param_scale = float(param_scale)
+        raw = pl.raw_from_scaled(initial_scaled.to(DTYPE)) / self.param_scale
+        kv, tg = fit_knots(raw, knot_every, method="lstsq")
+        self.spline = HermiteSpline(kv, tg, knot_frames(raw.shape[0], knot_every))
+
+    def forward(self) -> Tensor:
+        """(T, 8, 3) scaled forces ``f~`` (normal >= 0 at every frame)."""
+        return pl.unilateral_forces(self.spline() * self.param_scale)
+
+
+class PhysicsModel(torch.nn.Module):
+    """The kinematic model plus the contact forces."""
+
+    def __init__(self, kin: KinematicModel, forces: ContactForces):
+        super().__init__()
+        self.kin = kin
+        self.forces = forces
+
+
+@dataclass
+class PhysicsState:
+    """Everything the physics terms see at the current parameters (for the artifact too)."""
+
+    motion: Motion
+    body: BodyParams
+    scaled_forces: Tensor  # (T, 8, 3)
+    forces: Tensor  # (T, 8, 3) N, world
+    points: Tensor  # (T, 8, 3) m, world
+    contact: Tensor  # (T, 8)
+    residual_per_kg: Tensor  # (T - 2, 6), frames 1..T-2
+
+
+@dataclass
+class PhysfitLoss:
+    """``L_kin + L_physics`` of a :class:`PhysicsModel` (module docstring)."""
+
+    kin_loss: KinfitLoss
+    weights: Mapping[str, float]
+    fps: float
+    k1: float = pl.K1
+    k2: float = pl.K2
+    mu: float = pl.MU
+    k_margin_m: float = 0.0
+    fd_scheme: str = "paper"
+
+    def state(self, model: PhysicsModel) -> PhysicsState:
+        motion = model.kin()
+        body = body_params(motion.bone_lengths)
+        unit = pl.force_unit(body.mass.sum())
+        scaled = model.forces()
+        forces = scaled * unit
+        points = contact_points_world(motion.joints, motion.global_quat, body)
+        contact = pl.contact_variable(scaled, self.k1, self.k2)
+        fd = finite_differences(
+            motion.root_pos,
+            motion.root_quat,
+            motion.local_quat,
+            self.fps,
+            scheme=self.fd_scheme,  # type: ignore[arg-type]
+        )
+        res = root_residual(
+            fd.root_pos,
+            fd.root_quat,
+            fd.local_quat,
+            fd.v,
+            fd.a,
+            forces[1:-1],
+            body,
+            validate=False,
+        )
+        return PhysicsState(motion, body, scaled, forces, points, contact, res.per_kg)
+
+    def physics_terms(self, st: PhysicsState) -> dict[str, Tensor]:
+        """The unweighted physics terms with a nonzero weight."""
+        w = self.weights
+        out: dict[str, Tensor] = {}
+        if w["w_dynamics"] > 0:
+            out["dynamics"] = pl.dynamics_loss(st.residual_per_kg)
+        if w["w_e"] > 0 or w["w_edot"] > 0:
+            ct = pl.contact_terms(st.points, st.contact, self.fps)
+            for name in ("e", "edot"):
+                if w[f"w_{name}"] > 0:
+                    out[name] = ct[name]
+        if w["w_pen"] > 0:
+            out["pen"] = pl.penetration_loss(st.points, self.k_margin_m)
+        if w["w_mu"] > 0:
+            out["mu"] = pl.friction_loss(st.scaled_forces, self.mu)
+        if w["w_cap"] > 0:
+            out["cap"] = pl.force_cap_loss(st.scaled_forces)
+        return out
+
+    def __call__(self, model: PhysicsModel) -> tuple[Tensor, dict[str, Tensor]]:
+        """Total loss and the weighted terms by name."""
+        st = self.state(model)
+        terms = self.kin_loss.terms(st.motion, model.kin.scale, model.kin.beta)
+        terms.update(self.physics_terms(st))
+        return weighted_sum(terms, {**self.kin_loss.weights, **self.weights})
+
+
+# ---------------------------------------------------------------------------------------------
+# The fit of one chunk
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PhysfitResult:
+    """The fitted motion and forces (float64 numpy) and the fit's record."""
+
+    motion: dict[str, np.ndarray]
+    beta: np.ndarray
+    scale: float
+    forces: np.ndarray  # (T, 8, 3) N
+    points: np.ndarray  # (T, 8, 3) m
+    contact: np.ndarray  # (T, 8)
+    residual_per_kg: np.ndarray  # (T, 6), NaN at frames 0 and T-1
+    body_mass_kg: float
+    initial_forces: np.ndarray  # (T, 8, 3) N at the start
+    force_spline: tuple[np.ndarray, np.ndarray]
+    knots: np.ndarray
+    optim: OptimResult
+    info: dict[str, Any]
+
+
+def _prior_center(
+    det: Detections, shape_space: ShapeSpace, kin_cfg: Mapping[str, Any]
+) -> Tensor | None:
+    """The shape prior's centre as the kinematic fit chose it (kinfit.prepare_fit)."""
+    if kin_cfg["beta_prior_center"] != "detections":
+        return None
+    min_conf = float(kin_cfg["min_confidence"])
+    lengths = None
+    if kin_cfg["beta_init"] == "detections" and count_keypoints(det, min_conf)[1] > 0:
+        lengths = detection_bone_lengths(det, min_conf)
+    return initial_beta(shape_space, lengths, float(kin_cfg["beta_init_max_std"]))
+
+
+def fit_physics(
+    start: InitialMotion,
+    det: Detections,
+    shape_space: ShapeSpace,
+    pose_prior: PosePrior | None,
+    fps: float,
+    config: Mapping[str, Any] | None = None,
+    kinfit_config: Mapping[str, Any] | None = None,
+    *,
+    beta0: Tensor | None = None,
+    scale0: float | None = None,
+    log: logging.Logger | None = None,
+    desc: str = "physfit",
+) -> PhysfitResult:
+    """Fit one chunk (module docstring).
+
+    Args:
+        start: the motion to start from: the kinematic fit's result (``init: kinfit``, with
+            ``beta0`` and ``scale0`` its shape and scale), or the smoothed motion
+            (``init: smooth``: the kinematic fit's initial body and base are built from it).
+        config: the ``physfit`` section (:data:`DEFAULT_CONFIG`). kinfit_config: the
+            ``kinfit`` section (the kinematic loss's options and weights).
+
+    Raises:
+        InputError: mismatched frames, fewer than 3 frames, no counted keypoint, a non-finite
+            initial loss or result.
+    """
+    log = log or _LOG
+    cfg = resolve_config(config)
+    kin_cfg = resolve_kinfit_config(kinfit_config)
+    kin_cfg["weights"] = {**kin_cfg["weights"], **cfg["kinematic_weights"]}
+    n = start.n_frames
+    if det.n_frames != n:
+        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
+    if n < 3:
+        raise InputError(f"{desc}: the dynamics need at least 3 frames, got {n}")
+    min_conf = float(kin_cfg["min_confidence"])
+    n2d, n3d = count_keypoints(det, min_conf)
+    if n2d == 0 and n3d == 0:
+        raise InputError(
+            f"{desc}: no keypoint has confidence >= {min_conf} and finite coordinates; "
+            "nothing to fit (lower kinfit.min_confidence or check the detections)"
+        )
+    knot_every = int(kin_cfg["knot_every"])
+    if cfg["init"] == "smooth":
+        setup = prepare_fit(start, det, shape_space, pose_prior, fps, kin_cfg, log, desc)
+        kin_model, kin_loss, info = setup.model, setup.loss, dict(setup.info)
+    else:
+        if beta0 is None or scale0 is None:
+            raise ValueError("physfit: init 'kinfit' needs beta0 and scale0 of the kinematic fit")
+        kin_model = KinematicModel(start, shape_space, beta0, float(scale0), knot_every)
+        kin_loss = KinfitLoss(
+            det,
+            kin_cfg["weights"],
+            fps,
+            shape_space,
+            pose_prior,
+            min_conf,
+            float(kin_cfg["sigma_px"]),
+            str(kin_cfg["gmm_approximation"]),
+            _prior_center(det, shape_space, kin_cfg),
+        )
+        info = {"scale_init": float(scale0), "beta_init": beta0.numpy().tolist()}
+    with torch.no_grad():
+        m0 = kin_model()
+        body0 = body_params(m0.bone_lengths)
+        points0 = contact_points_world(m0.joints, m0.global_quat, body0)
+        init_scaled = initial_scaled_forces(
+            points0, float(cfg["force_init_height_m"]), float(cfg["force_init_band_m"])
+        )
+    model = PhysicsModel(
+        kin_model,
+        ContactForces(init_scaled, int(cfg["force_knot_every"]), float(cfg["force_param_scale"])),
+    )
+    loss = PhysfitLoss(
+        kin_loss,
+        cfg["weights"],
+        fps,
+        float(cfg["k1"]),
+        float(cfg["k2"]),
+        float(cfg["mu"]),
+        float(cfg["k_margin_m"]),
+        str(cfg["fd_scheme"]),
+    )
+    with torch.no_grad():
+        initial_forces = (model.forces() * pl.force_unit(body0.mass.sum())).numpy()
+    log.info(
+        "%s: %d frames, %d parameters, start %s; body %.1f kg; %.0f%% of frames with initial "
+        "support",
+        desc,
+        n,
+        sum(p.numel() for p in model.parameters()),
+        cfg["init"],
+        float(body0.mass.sum()),
+        100.0 * float((init_scaled[..., 2].sum(-1) > 0).double().mean()),
+    )
+    warmup = None
+    if int(cfg["force_warmup_iterations"]) > 0:
+        # The forces alone first, the motion held: the dynamics residual is far more sensitive
+        # to the motion's spline parameters than to the forces', so a joint start would bend
+        # the motion to fit the initial forces (docs/physfit.md).
+        for p in kin_model.parameters():
+            p.requires_grad_(False)
+        warmup = run_lbfgs(
+            model,
+            lambda: loss(model),
+            int(cfg["force_warmup_iterations"]),
+            history_size=int(cfg["history_size"]),
+            lr=float(cfg["lr"]),
+            tolerance_grad=float(cfg["tolerance_grad"]),
+            tolerance_change=float(cfg["tolerance_change"]),
+            progress=bool(cfg["progress"]),
+            desc=desc + " forces",
+            log=log,
+            log_every=int(cfg["log_every"]),
+            term_names=TERMS,
+        )
+        for p in kin_model.parameters():
+            p.requires_grad_(True)
+    result = run_lbfgs(
+        model,
+        lambda: loss(model),
+        int(cfg["iterations"]),
+        history_size=int(cfg["history_size"]),
+        lr=float(cfg["lr"]),
+        tolerance_grad=float(cfg["tolerance_grad"]),
+        tolerance_change=float(cfg["tolerance_change"]),
+        progress=bool(cfg["progress"]),
+        desc=desc,
+        log=log,
+        log_every=int(cfg["log_every"]),
+        term_names=TERMS,
+    )
+    with torch.no_grad():
+        st = loss.state(model)
+    motion = motion_arrays(st.motion)
+    beta = kin_model.beta.detach().numpy().copy()
+    scale = float(kin_model.scale.detach())
+    residual = np.full((n, 6), np.nan)
+    residual[1:-1] = st.residual_per_kg.numpy()
+    arrays = {
+        **motion,
+        "forces": st.forces.numpy(),
+        "points": st.points.numpy(),
+        "contact": st.contact.numpy(),
+    }
+    bad = [k for k, v in arrays.items() if not np.isfinite(v).all()]
+    if not np.isfinite(residual[1:-1]).all():
+        bad.append("residual")
+    if bad or not np.isfinite(beta).all() or not math.isfinite(scale):
+        raise InputError(f"{desc}: the fit produced non-finite values ({', '.join(bad)})")
+    h = result.history["total"]
+    log.info(
+        "%s: %d iterations, %d evaluations, %.1f s (%s); loss %.6g -> %.6g (best iteration %d); "
+        "body %.1f kg; mean residual force %.3f N/kg",
+        desc,
+        result.iterations,
+        result.evaluations,
+        result.seconds,
+        result.stop_reason,
+        h[0],
+        h[result.best_iteration],
+        result.best_iteration,
+        float(st.body.mass.sum()),
+        float(np.linalg.norm(residual[1:-1, :3], axis=-1).mean()),
+    )
+    spline = model.forces.spline
+    return PhysfitResult(
+        motion=motion,
+        beta=beta,
+        scale=scale,
+        forces=st.forces.numpy(),
+        points=st.points.numpy(),
+        contact=st.contact.numpy(),
+        residual_per_kg=residual,
+        body_mass_kg=float(st.body.mass.sum()),
+        initial_forces=initial_forces,
+        force_spline=(
+            spline.knot_values.detach().numpy().copy(),
+            spline.tangents.detach().numpy().copy(),
+        ),
+        knots=spline.knots.numpy().astype(np.int64),
+        optim=result,
+        info={
+            **info,
+            "counted_keypoints_2d": n2d,
+            "counted_keypoints_3d": n3d,
+            "warmup_iterations": warmup.iterations if warmup else 0,
+            "warmup_evaluations": warmup.evaluations if warmup else 0,
+        },
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The stage
+# ---------------------------------------------------------------------------------------------
+
+
+def _loss_unit(name: str) -> str:
+    if name == "total":
+        return "weighted loss"
+    if name == "gmm":
+        return "w_gmm x (nats: -log p_GMM, mean over frames)"
+    units = {**KIN_TERM_UNITS, **pl.TERM_UNITS}
+    return f"w_{name} x ({units.get(name, '')})"
+
+
+def make_physfit_artifact(
+    start_path: str | os.PathLike,
+    keypoints_path: str | os.PathLike,
+    shape_space_path: str | os.PathLike,
+    pose_prior_path: str | os.PathLike | None,
+    out_path: str | os.PathLike,
+    physfit_config: Mapping[str, Any] | None = None,
+    kinfit_config: Mapping[str, Any] | None = None,
+    fps: float | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    log: logging.Logger | None = None,
+) -> PhysfitResult:
+    """The ``physfit`` stage: ``kinfit.h5`` (or ``smooth.h5`` for ``init: smooth``) +
+    ``keypoints.h5`` + priors -> ``physfit.h5``.
+
+    Writes the motion datasets and ``root/*`` (as kinfit), ``shape/beta``, ``scale``,
+    ``contact/forces`` (T, 8, 3) N world, ``contact/points`` (T, 8, 3) m world,
+    ``contact/c`` (T, 8), ``contact/initial_forces``, ``dynamics/root_residual`` (T, 6) per kg
+    (root frame, NaN at the end frames), ``spline/knots`` and ``spline/forces/*`` (the raw
+    force parameters), ``loss/*`` per iteration, ``camera/*``; root attributes
+    ``body_mass_kg``, ``iterations``, ``evaluations``, ``best_iteration``, ``stop_reason``,
+    ``fit_seconds``, ``init``.
+    """
+    log = log or _LOG
+    cfg = resolve_config(physfit_config)
+    kin_cfg = resolve_kinfit_config(kinfit_config)
+    tune_malloc()
+    src = Artifact(start_path)
+    kp = Artifact(keypoints_path)
+    in_fps = artifact_fps(src, fps, log)
+    if abs(kp.fps - in_fps) > 1e-9:
+        raise InputError(f"{keypoints_path}: fps {kp.fps} differs from {start_path}'s {in_fps}")
+    expected = "kinfit" if cfg["init"] == "kinfit" else "smooth"
+    if src.attrs.get("stage") != expected:
+        raise InputError(
+            f"{start_path}: stage {src.attrs.get('stage')!r}, but physfit.init is "
+            f"{cfg['init']!r} (needs a {expected}.h5)"
+        )
+    start = InitialMotion.from_arrays(
+        src.read("root_pos"),
+        src.read("local_quat"),
+        src.read("bone_lengths"),
+        yaw_delta=src.read("root/yaw_delta") if "root/yaw_delta" in src else None,
+        xy_quat=src.read("root/xy_quat") if "root/xy_quat" in src else None,
+        root_quat=src.read("root_quat"),
+    )
+    camera_src = src if all(k in src for k in CAMERA_KEYS[:3]) else kp
+    det = Detections.from_arrays(
+        keypoints2d=kp.read("keypoints2d"),
+        keypoints3d=kp.read("keypoints3d"),
+        confidence=kp.read("confidence"),
+        K=camera_src.read("camera/K"),
+        R=camera_src.read("camera/R"),
+        t=camera_src.read("camera/t").reshape(3),
+    )
+    beta0 = scale0 = None
+    if cfg["init"] == "kinfit":
+        beta0 = torch.as_tensor(src.read("shape/beta"), dtype=DTYPE)
+        scale0 = float(src.read("scale"))
+    shape_space = ShapeSpace.load(shape_space_path)
+    prior = PosePrior.load(pose_prior_path) if pose_prior_path is not None else None
+    desc = "physfit " + "/".join(
+        str(src.attrs[k]) for k in ("subject", "sequence", "chunk") if k in src.attrs
+    )
+    res = fit_physics(
+        start,
+        det,
+        shape_space,
+        prior,
+        in_fps,
+        cfg,
+        kin_cfg,
+        beta0=beta0,
+        scale0=scale0,
+        log=log,
+        desc=desc.strip(),
+    )
+    mot = res.motion
+    yaw = mot["yaw"]
+    datasets: dict[str, tuple[np.ndarray, str]] = {
+        **motion_datasets(mot),
+        "root/yaw_delta": (np.concatenate([yaw[:1], np.diff(yaw)]), "rad"),
+        "root/xy_quat": (mot["xy_quat"], "1"),
+        "shape/beta": (res.beta, "1: shape-space coefficients (beta[0] log size)"),
+        "scale": (np.asarray(res.scale), "1: detector 3D scale s"),
+        "contact/forces": (res.forces, "N: world frame, z normal to the ground"),
+        "contact/points": (res.points, "m: world frame"),
+        "contact/c": (res.contact, "1: contact variable (tanh(k1 |f~| - k2) + 1) / 2"),
+        "contact/initial_forces": (res.initial_forces, "N: world frame, at the start"),
+        "dynamics/root_residual": (
+            res.residual_per_kg,
+            "N/kg (force, 0:3) and N m/kg (torque about the root, 3:6), root frame; "
+            "NaN at frames 0 and T-1",
+        ),
+        "spline/knots": (res.knots, "frame"),
+        "spline/forces/knot_values": (res.force_spline[0], "1: raw scaled force (z softplus)"),
+        "spline/forces/tangents": (res.force_spline[1], "1/frame"),
+    }
+    for name, values in res.optim.history.items():
+        datasets[f"loss/{name}"] = (np.asarray(values, dtype=np.float64), _loss_unit(name))
+    datasets.update(camera_datasets(camera_src))
+    write_artifact(
+        out_path,
+        stage="physfit",
+        fps=in_fps,
+        datasets=datasets,
+        config={"physfit": cfg, "kinfit": kin_cfg},
+        inputs=[str(p) for p in (start_path, keypoints_path, shape_space_path, pose_prior_path)],
+        attrs={
+            **sequence_attrs(src, metadata),
+            "init": cfg["init"],
+            "body_mass_kg": res.body_mass_kg,
+            "gravity_mps2": GRAVITY,
+            "iterations": res.optim.iterations,
+            "evaluations": res.optim.evaluations,
+            "best_iteration": res.optim.best_iteration,
+            "stop_reason": res.optim.stop_reason,
+            "fit_seconds": res.optim.seconds,
+            "warmup_iterations": res.info["warmup_iterations"],
+            "warmup_evaluations": res.info["warmup_evaluations"],
+        },
+        float64=[
+            "root/yaw_delta",
+            "shape/beta",
+            "scale",
+            "spline/forces/knot_values",
+            "spline/forces/tangents",
+            *(f"loss/{n}" for n in res.optim.history),
+        ],
+    )
+    return res
