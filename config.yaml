@@ -114,7 +114,8 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
   mu: 1.0                     # friction coefficient
   k_margin_m: 0.0             # penetration margin (eq. 6)
   force_init_height_m: 0.25   # initial forces: body weight on the points below this ...
-  force_init_band_m: 0.03     # ... and within this of the frame's lowest point
+  force_init_band_m: 0.05     # ... weighted by exp(-(z - lowest z) / this) ...
+  force_init_floor: 0.05      # ... plus this (scaled: f~ = 1 is m g / 8) on every point
   fd_scheme: paper            # finite differences: paper (semi-implicit Euler) | central
   progress: true
   log_every: 50

@@ -69,7 +69,7 @@ import torch
 from tqdm import tqdm
 
 from physmotion import skeleton
-from physmotion.errors import InputError
+from physmotion.errors import InputError, check_values
 from physmotion.io.artifacts import (
     CAMERA_KEYS,
     Artifact,
@@ -187,24 +187,22 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
                 cfg["weights"][wk] = float(wv)
         else:
             cfg[key] = value
-    checks = [
-        ("iterations", int(cfg["iterations"]) >= 0),
-        ("history_size", int(cfg["history_size"]) >= 1),
-        ("lr", float(cfg["lr"]) > 0),
-        ("knot_every", int(cfg["knot_every"]) >= 1),
-        ("base", cfg["base"] in _BASES),
-        ("beta_init", cfg["beta_init"] in _BETA_INITS),
-        ("beta_init_max_std", float(cfg["beta_init_max_std"]) >= 0),
-        ("beta_prior_center", cfg["beta_prior_center"] in _BETA_CENTERS),
-        ("min_confidence", 0.0 <= float(cfg["min_confidence"]) <= 1.0),
-        ("sigma_px", float(cfg["sigma_px"]) > 0),
-        ("gmm_approximation", cfg["gmm_approximation"] in ("exact", "max")),
-        ("tolerance_grad", float(cfg["tolerance_grad"]) >= 0),
-        ("tolerance_change", float(cfg["tolerance_change"]) >= 0),
-    ]
-    for key, ok in checks:
-        if not ok:
-            raise InputError(f"config kinfit.{key}: invalid value {cfg[key]!r}")
+    checks = {
+        "iterations": lambda v: int(v) >= 0,
+        "history_size": lambda v: int(v) >= 1,
+        "lr": lambda v: float(v) > 0,
+        "knot_every": lambda v: int(v) >= 1,
+        "base": lambda v: v in _BASES,
+        "beta_init": lambda v: v in _BETA_INITS,
+        "beta_init_max_std": lambda v: float(v) >= 0,
+        "beta_prior_center": lambda v: v in _BETA_CENTERS,
+        "min_confidence": lambda v: 0.0 <= float(v) <= 1.0,
+        "sigma_px": lambda v: float(v) > 0,
+        "gmm_approximation": lambda v: v in ("exact", "max"),
+        "tolerance_grad": lambda v: float(v) >= 0,
+        "tolerance_change": lambda v: float(v) >= 0,
+    }
+    check_values(cfg, checks, "kinfit")
     return cfg
 
 

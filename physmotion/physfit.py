@@ -15,12 +15,15 @@ for the ablation ``init: smooth``, the kinematic fit's own starting point built 
 ``smooth.h5`` (``kinfit.prepare_fit``).
 
 **Contact forces** (:class:`ContactForces`; Table 2): the scaled forces ``f~ = f / (m g / 8)``
-of the 8 foot contact points in the world frame, as a Hermite spline with the motion's knots
-(8 points x 3 components), the normal component through a softplus
-(``physics_losses.unilateral_forces``), so it is positive at every frame. Initial forces: at
-every frame the body weight shared equally by the contact points within
-``force_init_band_m`` of the frame's lowest point and below ``force_init_height_m`` (none:
-flight, zero force), the least-squares spline of that in the softplus's parameter.
+of the 8 foot contact points in the world frame, as a Hermite spline (a knot every
+``force_knot_every`` frames; 8 points x 3 components), the normal component through a softplus
+(``physics_losses.unilateral_forces``), so it is positive at every frame. The spline's
+parameters are multiplied by ``force_param_scale`` before the softplus: the dynamics residual
+is hundreds of times more sensitive to the motion's spline parameters than to unit force
+parameters, and L-BFGS (not invariant to such scaling) would otherwise bend the motion rather
+than move the forces. Initial forces (:func:`initial_scaled_forces`): the body weight shared by
+the points near the ground, plus a small floor everywhere. The forces are first fitted alone
+(``force_warmup_iterations``, the motion held), then everything together.
 
 **Dynamics** (eq. 3): generalised velocities and accelerations of the spline motion by
 supplementary A's finite differences (``physmotion.finite_differences``, frames 1..T-2), the
@@ -45,7 +48,7 @@ import torch
 from physmotion import physics_losses as pl
 from physmotion.body import BodyParams, body_params, contact_points_world
 from physmotion.dynamics import GRAVITY, root_residual, tune_malloc
-from physmotion.errors import InputError, reject_unknown_keys
+from physmotion.errors import InputError, check_values, reject_unknown_keys
 from physmotion.finite_differences import finite_differences
 from physmotion.io.artifacts import (
     CAMERA_KEYS,
@@ -125,7 +128,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "mu": pl.MU,
     "k_margin_m": 0.0,
     "force_init_height_m": 0.25,
-    "force_init_band_m": 0.03,
+    "force_init_band_m": 0.05,
+    "force_init_floor": 0.05,
     "fd_scheme": "paper",
     "progress": True,
     "log_every": 50,
@@ -160,27 +164,26 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
             if not (isinstance(wv, (int, float)) and math.isfinite(wv) and wv >= 0):
                 raise InputError(f"config physfit.{section}.{wk} must be >= 0, got {wv!r}")
             cfg[section][wk] = float(wv)
-    checks = [
-        ("init", cfg["init"] in _INITS),
-        ("iterations", int(cfg["iterations"]) >= 0),
-        ("history_size", int(cfg["history_size"]) >= 1),
-        ("lr", float(cfg["lr"]) > 0),
-        ("tolerance_grad", float(cfg["tolerance_grad"]) >= 0),
-        ("tolerance_change", float(cfg["tolerance_change"]) >= 0),
-        ("force_knot_every", int(cfg["force_knot_every"]) >= 1),
-        ("force_param_scale", float(cfg["force_param_scale"]) > 0),
-        ("force_warmup_iterations", int(cfg["force_warmup_iterations"]) >= 0),
-        ("k1", float(cfg["k1"]) > 0),
-        ("k2", math.isfinite(float(cfg["k2"]))),
-        ("mu", float(cfg["mu"]) >= 0),
-        ("k_margin_m", float(cfg["k_margin_m"]) >= 0),
-        ("force_init_height_m", float(cfg["force_init_height_m"]) >= 0),
-        ("force_init_band_m", float(cfg["force_init_band_m"]) >= 0),
-        ("fd_scheme", cfg["fd_scheme"] in ("paper", "central")),
-    ]
-    for key, ok in checks:
-        if not ok:
-            raise InputError(f"config physfit.{key}: invalid value {cfg[key]!r}")
+    checks = {
+        "init": lambda v: v in _INITS,
+        "iterations": lambda v: int(v) >= 0,
+        "history_size": lambda v: int(v) >= 1,
+        "lr": lambda v: float(v) > 0,
+        "tolerance_grad": lambda v: float(v) >= 0,
+        "tolerance_change": lambda v: float(v) >= 0,
+        "force_knot_every": lambda v: int(v) >= 1,
+        "force_param_scale": lambda v: float(v) > 0,
+        "force_warmup_iterations": lambda v: int(v) >= 0,
+        "k1": lambda v: float(v) > 0,
+        "k2": lambda v: math.isfinite(float(v)),
+        "mu": lambda v: float(v) >= 0,
+        "k_margin_m": lambda v: float(v) >= 0,
+        "force_init_height_m": lambda v: float(v) >= 0,
+        "force_init_band_m": lambda v: float(v) >= 0,
+        "force_init_floor": lambda v: float(v) > 0,
+        "fd_scheme": lambda v: v in ("paper", "central"),
+    }
+    check_values(cfg, checks, "physfit")
     return cfg
 
 
@@ -189,18 +192,26 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------
 
 
-def initial_scaled_forces(points: Tensor, height_m: float, band_m: float) -> Tensor:
-    """(T, 8, 3) scaled forces carrying the body weight on the points near the ground.
+def initial_scaled_forces(
+    points: Tensor, height_m: float, band_m: float, floor: float = 0.05
+) -> Tensor:
+    """(T, 8, 3) vertical scaled forces carrying the body weight on the points near the ground.
 
-    At each frame, the points within ``band_m`` of the frame's lowest point and below
-    ``height_m`` share ``m g`` equally (scaled: ``8 / n`` each, vertical); a frame with none
-    (flight) gets zero force.
+    At each frame, the points below ``height_m`` share ``m g`` (scaled: 8 in all) with
+    weights ``exp(-(z - z_min) / band_m)`` (``z_min`` the frame's lowest point), so the
+    lowest points carry most and a foot a little higher still some; every point also gets
+    ``floor`` (scaled), so that no force starts deep in the softplus's flat tail, where its
+    gradient vanishes and a point could never take load. A frame with no point below
+    ``height_m`` (flight) gets only the floor.
     """
     z = points[..., 2]
-    near = (z - z.min(-1, keepdim=True).values <= band_m) & (z <= height_m)
-    n = near.sum(-1, keepdim=True).clamp_min(1)
-    fz = torch.where(near, pl.N_CONTACTS / n.to(points.dtype), torch.zeros_like(z))
-    return torch.stack([torch.zeros_like(fz), torch.zeros_like(fz), fz], dim=-1)
+    below = z <= height_m
+    w = torch.exp(-(z - z.min(-1, keepdim=True).values) / max(band_m, 1e-6)) * below
+    total = w.sum(-1, keepdim=True)
+    share = torch.where(total > 0, w / total.clamp_min(1e-12), torch.zeros_like(w))
+    fz = floor + pl.N_CONTACTS * share
+    zero = torch.zeros_like(fz)
+    return torch.stack([zero, zero, fz], dim=-1)
 
 
 class ContactForces(torch.nn.Module):
@@ -412,7 +423,10 @@ def fit_physics(
         body0 = body_params(m0.bone_lengths)
         points0 = contact_points_world(m0.joints, m0.global_quat, body0)
         init_scaled = initial_scaled_forces(
-            points0, float(cfg["force_init_height_m"]), float(cfg["force_init_band_m"])
+            points0,
+            float(cfg["force_init_height_m"]),
+            float(cfg["force_init_band_m"]),
+            float(cfg["force_init_floor"]),
         )
     model = PhysicsModel(
         kin_model,
@@ -438,7 +452,7 @@ def fit_physics(
         sum(p.numel() for p in model.parameters()),
         cfg["init"],
         float(body0.mass.sum()),
-        100.0 * float((init_scaled[..., 2].sum(-1) > 0).double().mean()),
+        100.0 * float((init_scaled[..., 2].sum(-1) > pl.N_CONTACTS / 2).double().mean()),
     )
     warmup = None
     if int(cfg["force_warmup_iterations"]) > 0:

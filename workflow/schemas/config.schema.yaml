@@ -182,6 +182,7 @@ properties:
       k_margin_m: {type: number, minimum: 0, description: penetration margin (m)}
       force_init_height_m: {type: number, minimum: 0}
       force_init_band_m: {type: number, minimum: 0}
+      force_init_floor: {type: number, exclusiveMinimum: 0}
       fd_scheme: {enum: [paper, central]}
       progress: {type: boolean}
       log_every: {type: integer, minimum: 0}
