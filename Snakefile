@@ -11,11 +11,11 @@ include: "workflow/rules/ingest.smk"
 include: "workflow/rules/keypoints.smk"
 include: "workflow/rules/ik.smk"
 include: "workflow/rules/smooth.smk"
-include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/shape_space.smk"
 include: "workflow/rules/pose_prior.smk"
 include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their paths)
 include: "workflow/rules/physfit.smk"
+include: "workflow/rules/evaluate.smk"  # after physfit (its ablations)
 
 
 rule all:
@@ -24,6 +24,7 @@ rule all:
         all_chunk_outputs("smooth.h5"),
         all_chunk_outputs("kinfit.h5"),
         all_chunk_outputs("physfit.h5"),
+        [p for a in ABLATIONS for p in all_chunk_outputs(f"{a}.h5")],
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
         SHAPE_SPACE,

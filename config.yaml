@@ -99,6 +99,8 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
     w_pacc: 1.0e-3            # Table 6: 0.15 (with SI accelerations it dominates and shrinks the body)
     w_thetaacc: 1.0e-4
 
+ablations: [physfit_no_dynamics]   # extra fits reported beside physfit: physfit_no_dynamics = physfit with w_dynamics 0
+
 physfit:                      # physics fit (docs/physfit.md): + inverse dynamics, soft contacts, contact forces
   init: kinfit                # start from the kinematic fit (kinfit) | the smoothed motion (smooth: ablation)
   iterations: 500             # L-BFGS iterations (paper 500), a fresh L-BFGS memory
@@ -120,15 +122,13 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
   progress: true
   log_every: 50
   weights:                    # SI units, per kg, means over frames; tuned on train (docs/physfit.md)
-    w_dynamics: 5.0           # Table 6: 50
+    w_dynamics: 0.5           # Table 6: 50
     w_e: 200.0
     w_edot: 5.0               # Table 6: 50
     w_pen: 100.0
     w_mu: 0.1                 # Table 6: 1
     w_cap: 0.1
-  kinematic_weights:          # overrides of kinfit.weights for this stage
-    w_pacc: 0.15              # Table 6's value (kinfit: 1e-3): holds the motion against the dynamics
-    w_thetaacc: 1.0e-3        # Table 6: 1e-4
+  kinematic_weights: {}       # overrides of kinfit.weights for this stage (e.g. {w_pacc: 0.15})
 
 evaluate:                     # metrics (docs/metrics.md)
   contact_height_m: 0.03      # GT contact label: contact point under 3 cm above the ground ...

@@ -98,7 +98,7 @@ TABLE6_PHYSICS_WEIGHTS: dict[str, float] = {
 """Table 6's physics weights and a force-cap weight (not in Table 6) of the same size."""
 
 DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
-    "w_dynamics": 5.0,
+    "w_dynamics": 0.5,
     "w_e": 200.0,
     "w_edot": 5.0,
     "w_pen": 100.0,
@@ -108,10 +108,9 @@ DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
 """The physics weights tuned on the default run's ``train`` chunks (docs/physfit.md): with
 SI units per kg, Table 6's ``w_dynamics`` and ``w_edot`` bend the motion to fit the forces."""
 
-DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {"w_pacc": 0.15, "w_thetaacc": 1e-3}
-"""The physics fit's overrides of ``kinfit.weights``: Table 6's ``w_pacc`` (the kinematic fit
-tuned it down to 1e-3), ``w_thetaacc`` x 10; without them the optimiser buys a lower
-dynamics residual with limb jitter (angular momentum) and sliding feet."""
+DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {}
+"""The physics fit's overrides of ``kinfit.weights`` (none by default: the kinematic terms
+weigh what they weighed in the kinematic fit)."""
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "init": "kinfit",

@@ -14,7 +14,7 @@ from physmotion.io.artifacts import Artifact
 from physmotion.kinematics import forward_kinematics_np
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("ingest", "keypoints", "ik", "smooth", "kinfit")
+STAGES = ("ingest", "keypoints", "ik", "smooth", "kinfit", "physfit", "physfit_no_dynamics")
 pytestmark = pytest.mark.workflow
 
 
@@ -52,7 +52,9 @@ def _overlay(tmp: Path, seed: int, sheet_rows: list[str], name: str = "tiny.yaml
             },
         },
         "keypoints": {"seed": seed},
-        "kinfit": {"iterations": 20, "progress": False},  # a short fit keeps the test quick
+        # short fits keep the test quick
+        "kinfit": {"iterations": 20, "progress": False},
+        "physfit": {"iterations": 10, "force_warmup_iterations": 5, "progress": False},
     }
     path = tmp / name
     path.write_text(yaml.safe_dump(cfg))
@@ -96,7 +98,12 @@ def test_every_chunk_gets_every_artifact(tiny_run):
             assert (res / c / f"{stage}.h5").is_file(), f"{c}/{stage}.h5"
         assert (res / c / "metrics.tsv").is_file()
     assert (res / "tables/estimation.md").is_file()
-    assert "| kinfit |" in (res / "tables/estimation.md").read_text()
+    tables = (res / "tables/estimation.md").read_text()
+    for stage in ("kinfit", "physfit", "physfit_no_dynamics"):
+        assert f"| {stage} |" in tables, stage
+    phys = Artifact(res / "s16/16_35/c00/physfit.h5")
+    assert phys.attrs["init"] == "kinfit" and phys.attrs["warmup_iterations"] <= 5
+    assert (phys.read("contact/forces")[..., 2] >= 0).all()
     fit = Artifact(res / "s16/16_35/c00/kinfit.h5")
     assert 0 < fit.attrs["iterations"] <= 20 and fit.attrs["evaluations"] >= fit.attrs["iterations"]
     assert fit.read("loss/total").shape == (fit.attrs["iterations"] + 1,)
@@ -123,7 +130,7 @@ def test_changing_the_noise_seed_reruns_exactly_keypoints_and_downstream(tiny_ru
     proc = _snakemake(tmp, "--configfile", str(overlay), "--dry-run")
     assert proc.returncode == 0, proc.stderr[-3000:]
     counts = _job_counts(proc.stdout + proc.stderr)
-    for rule in ("keypoints", "ik", "smooth", "kinfit", "evaluate"):
+    for rule in (*STAGES[1:], "evaluate"):
         assert counts.get(rule) == 3, (rule, counts)
     for rule in ("ingest", "shape_space", "pose_prior"):
         assert rule not in counts, (rule, counts)

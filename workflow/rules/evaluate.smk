@@ -1,7 +1,7 @@
 # Motion-bearing stages scored against the ingested ground truth; later stages append theirs.
 # Nothing downstream names a stage: one with `contact/forces` gets the force checks, one without
 # gets the residual with the best non-negative forces (physmotion.evaluation).
-EVALUATED_STAGES = ["ik", "smooth", "kinfit", "physfit"]
+EVALUATED_STAGES = ["ik", "smooth", "kinfit", "physfit", *ABLATIONS]
 
 
 rule evaluate:

@@ -162,6 +162,11 @@ properties:
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
 
+  ablations:
+    type: array
+    items: {enum: [physfit_no_dynamics]}
+    uniqueItems: true
+    description: "extra fits per chunk, evaluated beside physfit (physfit_no_dynamics: w_dynamics = 0)"
   physfit:
     type: object
     additionalProperties: false
