@@ -125,9 +125,9 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
     w_dynamics: 0.5           # Table 6: 50
     w_e: 200.0
     w_edot: 5.0               # Table 6: 50
-    w_pen: 100.0
-    w_mu: 0.1                 # Table 6: 1
-    w_cap: 0.1
+    w_pen: 1000.0             # Table 6: 100
+    w_mu: 1.0
+    w_cap: 0.1                # not in Table 6
   kinematic_weights: {}       # overrides of kinfit.weights for this stage (e.g. {w_pacc: 0.15})
 
 evaluate:                     # metrics (docs/metrics.md)

@@ -101,12 +101,13 @@ DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
     "w_dynamics": 0.5,
     "w_e": 200.0,
     "w_edot": 5.0,
-    "w_pen": 100.0,
-    "w_mu": 0.1,
+    "w_pen": 1000.0,
+    "w_mu": 1.0,
     "w_cap": 0.1,
 }
 """The physics weights tuned on the default run's ``train`` chunks (docs/physfit.md): with
-SI units per kg, Table 6's ``w_dynamics`` and ``w_edot`` bend the motion to fit the forces."""
+SI units per kg, Table 6's ``w_dynamics`` (50) and ``w_edot`` (50) bend the motion to fit the
+forces; ``w_pen`` x 10 keeps the mean penetration under 5 mm."""
 
 DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {}
 """The physics fit's overrides of ``kinfit.weights`` (none by default: the kinematic terms
