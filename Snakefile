@@ -6,6 +6,9 @@ import os
 configfile: os.path.join(workflow.basedir, "config.yaml")
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 include: "workflow/rules/ingest.smk"
 include: "workflow/rules/keypoints.smk"
@@ -16,6 +19,7 @@ include: "workflow/rules/pose_prior.smk"
 include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their paths)
 include: "workflow/rules/physfit.smk"
 include: "workflow/rules/evaluate.smk"  # after physfit (its ablations)
+include: "workflow/rules/report.smk"
 
 
 rule all:
@@ -27,5 +31,7 @@ rule all:
         [p for a in ABLATIONS for p in all_chunk_outputs(f"{a}.h5")],
         all_chunk_outputs("metrics.tsv"),
         all_dataset_tables(),
+        all_chunk_plots(),
+        all_report_tables(),
         SHAPE_SPACE,
         POSE_PRIOR,
