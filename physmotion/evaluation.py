@@ -64,14 +64,18 @@ def stage_plausibility(
     *,
     ground_z: float = 0.0,
     score_cop: bool = False,
+    ground_labels: np.ndarray | None = None,
+    reference: bool = False,
 ) -> dict[str, Any]:
     """``residual_forces`` and every plausibility column for one stage artifact.
 
     With ``contact/forces`` (a physics stage): the force checks on them, and the residual
     ``dynamics/root_residual`` if the artifact has it, else physmotion.dynamics' residual of
     the stage's motion with those forces. Without forces (ik, smooth, kinfit, the ground
-    truth): the residual with ``best_nonnegative_forces`` and NaN force checks. Contact
-    points by forward kinematics of the stage's own rotations and bone lengths.
+    truth): the residual with ``best_nonnegative_forces`` and NaN force checks (with
+    ``reference``, the ground truth's row, the swing load of those best forces as a
+    reference). Contact points by forward kinematics of the stage's own rotations and bone
+    lengths; ``ground_labels`` (``gt_ground_labels``) decide which feet are in swing.
     """
     opts = _options(options)
     motion = _motion(art)
@@ -80,6 +84,7 @@ def stage_plausibility(
     t = points.shape[0]
     body = pl.body_of(motion["bone_lengths"])
     forces = None
+    reference_forces = None
     if "contact/forces" in art:
         forces = art.read("contact/forces")
         if forces.shape != (t, pl.NUM_CONTACTS, 3):
@@ -97,14 +102,16 @@ def stage_plausibility(
         mass = float(art.attrs.get("body_mass_kg", float(body.total_mass)))
         kind = ESTIMATED
     else:
-        residual = pl.best_nonnegative_forces(
+        best = pl.best_nonnegative_forces(
             **motion,
             fps=fps,
             mu=opts["friction_mu"],
             max_height_m=opts["best_forces_max_height_m"],
             ground_z=ground_z,
             scheme=FD_SCHEME,
-        ).residual_per_kg
+        )
+        residual = best.residual_per_kg
+        reference_forces = best.forces if reference else None
         mass = float(body.total_mass)
         kind = BEST_NONNEG
     row: dict[str, Any] = {"residual_forces": kind}
@@ -118,6 +125,8 @@ def stage_plausibility(
             mu=opts["friction_mu"],
             ground_z=ground_z,
             score_cop=score_cop,
+            ground_labels=ground_labels,
+            reference_forces=reference_forces,
         )
     )
     return row
@@ -144,11 +153,22 @@ def evaluate_chunk(
     labels = pl.gt_contact_labels(
         gt_points, gt.fps, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
     )
+    ground_labels = pl.gt_ground_labels(gt_points, opts["contact_height_m"], ground_z)
     score_cop = str(gt.attrs.get("action", "")) in COP_ACTIONS
     meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
     gt_row = {**meta, "stage": GT_STAGE, "frames": gt_joints.shape[0], "fps": gt.fps}
     gt_row.update(dict.fromkeys(METRIC_NAMES, float("nan")))
-    gt_row.update(stage_plausibility(gt, labels, opts, ground_z=ground_z, score_cop=score_cop))
+    gt_row.update(
+        stage_plausibility(
+            gt,
+            labels,
+            opts,
+            ground_z=ground_z,
+            score_cop=score_cop,
+            ground_labels=ground_labels,
+            reference=True,
+        )
+    )
     rows = [gt_row]
     for stage, path in stage_paths.items():
         art = Artifact(path)
@@ -162,7 +182,16 @@ def evaluate_chunk(
             raise ArtifactError(f"{path}: fps {art.fps} differs from the ground truth's {gt.fps}")
         row = {**meta, "stage": stage, "frames": joints.shape[0], "fps": gt.fps}
         row.update(estimation_metrics(joints, gt_joints))
-        row.update(stage_plausibility(art, labels, opts, ground_z=ground_z, score_cop=score_cop))
+        row.update(
+            stage_plausibility(
+                art,
+                labels,
+                opts,
+                ground_z=ground_z,
+                score_cop=score_cop,
+                ground_labels=ground_labels,
+            )
+        )
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -332,7 +361,9 @@ def plausibility_markdown(
         "per frame while the ground truth has the point in contact (GT height < "
         f"{opts['contact_height_m']:g} m and speed < {opts['contact_speed_mps']:g} m/s; "
         "`gt_contact_frac` the fraction of point-frames in contact). Force checks "
-        "(`normal_force_min_N` .. `swing_load_frac_bw`) only for stages with estimated forces; "
+        "(`normal_force_min_N` .. `swing_load_frac_bw`) only for stages with estimated forces "
+        "(`swing_load_frac_bw` also for `gt`, with its best non-negative forces; a foot is in "
+        "swing when all its ground-truth points are higher than the contact height); "
         "`cop_inside_support_frac` only for `standing` sequences (`cop_frames` frames behind it). "
         "n/a: not applicable. Frame-weighted means over the chunks that have a value; maxima "
         "and minima over chunks (docs/metrics.md)."

@@ -338,6 +338,21 @@ def gt_contact_labels(
     return (p[..., 2] - ground_z < height_m) & (point_speeds(p, fps) < speed_mps)
 
 
+def gt_ground_labels(
+    points: np.ndarray, height_m: float = CONTACT_HEIGHT_M, ground_z: float = 0.0
+) -> np.ndarray:
+    """(T, 8) bool: the ground-truth point is within ``height_m`` of the ground (no speed test).
+
+    The swing check uses these: a foot is in swing when all 4 of its points are higher. The
+    speed test of ``gt_contact_labels`` suits foot skate (a still contact) but not swing: the
+    corners of a rolling stance foot move faster than 0.2 m/s while it carries the body (on the
+    bundled walking takes the ground truth's own best forces put 35-65 % of body weight on
+    feet labelled swing by ``gt_contact_labels``, 2-9 % by these).
+    """
+    p = np.asarray(points, dtype=float)
+    return p[..., 2] - ground_z < height_m
+
+
 def foot_skate_mm(points: np.ndarray, labels: np.ndarray) -> float:
     """Mean horizontal displacement (mm per frame) of contact points while in GT contact.
 
@@ -550,6 +565,8 @@ def plausibility_metrics(
     mu: float = FRICTION_MU,
     ground_z: float = 0.0,
     score_cop: bool = False,
+    ground_labels: np.ndarray | None = None,
+    reference_forces: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Every column of PLAUSIBILITY_NAMES for one motion (docs/metrics.md).
 
@@ -563,7 +580,11 @@ def plausibility_metrics(
         ground_z: ground height.
         score_cop: score the centre of pressure (the evaluation does for standing sequences);
             otherwise ``cop_inside_support_frac`` is NaN and ``cop_frames`` 0.
+        ground_labels: (T, 8) ``gt_ground_labels`` for the swing check (None: ``gt_labels``).
+        reference_forces: for a motion without estimated forces (the ground truth), forces
+            whose swing load is reported as a reference (its best non-negative forces).
     """
+    swing_labels = gt_labels if ground_labels is None else ground_labels
     out = {
         "root_residual_N_per_kg": root_residual_N_per_kg(residual_per_kg),
         "root_residual_torque_Nm_per_kg": root_residual_torque_Nm_per_kg(residual_per_kg),
@@ -577,6 +598,10 @@ def plausibility_metrics(
     out.update(dict.fromkeys(FORCE_CHECK_NAMES, nan))
     out["cop_frames"] = 0.0
     if forces is None:
+        if reference_forces is not None:
+            out["swing_load_frac_bw"] = swing_load_frac_bw(
+                np.nan_to_num(reference_forces), swing_labels, body_mass_kg * GRAVITY
+            )
         return out
     weight = body_mass_kg * GRAVITY
     tol = VIOLATION_TOL_BW * weight
@@ -586,7 +611,7 @@ def plausibility_metrics(
         friction_violation_max_N=friction_violation_max_N(forces, mu),
         force_cap_violation_frac=force_cap_violation_frac(forces, weight, tol),
         force_cap_violation_max_N=force_cap_violation_max_N(forces, weight),
-        swing_load_frac_bw=swing_load_frac_bw(forces, gt_labels, weight),
+        swing_load_frac_bw=swing_load_frac_bw(forces, swing_labels, weight),
     )
     if score_cop:
         inside = cop_inside_support(forces, points, gt_labels, weight)

@@ -375,7 +375,11 @@ def test_evaluate_chunk_columns_and_nan_pattern(tmp_path):
     assert rows.loc["kinfit", "penetration_mm"] == pytest.approx(4.0, abs=1e-3)
     assert rows.loc["kinfit", "foot_skate_mm"] == pytest.approx(1.0, abs=1e-6)
     force_cols = list(pl.FORCE_CHECK_NAMES[:-1])
-    assert rows.loc[["gt", "kinfit"], force_cols].isna().all().all()
+    assert rows.loc["kinfit", force_cols].isna().all()
+    no_swing = [c for c in force_cols if c != "swing_load_frac_bw"]
+    assert rows.loc["gt", no_swing].isna().all()
+    # the ground truth's own best forces as the swing reference: standing, nothing in swing
+    assert rows.loc["gt", "swing_load_frac_bw"] == 0.0
     phys = rows.loc["physfit"]
     assert phys[force_cols].notna().all()
     assert phys["normal_force_min_N"] == pytest.approx(_mass() * G / 8, rel=1e-6)
@@ -426,3 +430,22 @@ def test_nan_weighted_mean():
     assert evaluation.nan_weighted_mean(np.array([1.0, np.nan, 3.0]), np.array([1, 5, 3])) == 2.5
     assert math.isnan(evaluation.nan_weighted_mean(np.array([np.nan]), np.array([1.0])))
     assert evaluation.nan_weighted_mean(np.array([0.0, 0.0]), np.array([0.0, 0.0])) == 0.0
+
+
+def test_swing_uses_height_only_labels_so_a_rolling_stance_foot_is_not_in_swing():
+    """Points on the ground that move fast (a rolling foot) are not in contact by the SPEC
+    labels (speed > 0.2 m/s) but are on the ground: the swing check must not count their load.
+    """
+    t, fps = 10, 50.0
+    pts = np.zeros((t, 8, 3))
+    pts[:, :4, 0] = np.arange(t)[:, None] * 0.01  # left foot's points slide 0.5 m/s on z = 0
+    pts[:, 4:, 2] = 0.2  # right foot 20 cm up: a real swing foot
+    labels = pl.gt_contact_labels(pts, fps, 0.03, 0.2)
+    ground = pl.gt_ground_labels(pts, 0.03)
+    assert not labels[:, :4].any() and ground[:, :4].all() and not ground[:, 4:].any()
+    forces = np.zeros((t, 8, 3))
+    weight = 700.0
+    forces[:, :4, 2] = weight / 4  # the rolling left foot carries the body
+    forces[:, 4, 2] = 0.1 * weight  # and the swing foot a tenth of it
+    assert pl.swing_load_frac_bw(forces, ground, weight) == pytest.approx(0.1)
+    assert pl.swing_load_frac_bw(forces, labels, weight) == pytest.approx(1.1)
