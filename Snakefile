@@ -33,5 +33,7 @@ rule all:
         all_dataset_tables(),
         all_chunk_plots(),
         all_report_tables(),
+        all_chunk_renders(),
+        all_chunk_exports(),
         SHAPE_SPACE,
         POSE_PRIOR,

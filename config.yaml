@@ -135,3 +135,22 @@ evaluate:                     # metrics (docs/metrics.md)
   contact_speed_mps: 0.2      # ... and slower than 0.2 m/s (foot skate, swing load, CoP)
   best_forces_max_height_m: 0.1  # stages without forces: only points this low may push (residual with the best forces)
   friction_mu: 1.0            # friction coefficient of the best forces' pyramid and of the friction check (SPEC mu)
+
+render:                       # an H.264 MP4 per chunk (docs/report.md "Renders"), in the report
+  enabled: true
+  fps: 25                     # video frame rate: every round(50 / fps)-th frame of the artifacts
+  width_px: 1280              # frame size (even, for H.264 yuv420p)
+  height_px: 480
+  dpi: 100                    # text size: fonts are in points at this many px per inch
+  max_seconds: 20             # longer chunks: only their first 20 s (0: all)
+  crf: 23                     # x264 quality (lower: better and bigger)
+  force_arrows: feet          # feet: one arrow per foot at its centre of pressure | points: one per contact point
+  force_scale_m: 0.5          # arrow length of a force of one body weight m g
+  view_width_m: 2.6           # world window of the front and side views
+  elevation_deg: 15.0         # the views look down this much, so the ground grid shows
+  min_confidence: 0.3         # 2D detections below this confidence drawn as crosses
+
+export:                       # per chunk: export/physfit.bvh and export/contacts.csv (docs/report.md "Export")
+  enabled: true
+  rotation_order: ZXY         # BVH channels Zrotation Xrotation Yrotation (R = Rz Rx Ry)
+  length_unit: m              # m: opens at true size in Blender's default BVH import (Y up, scale 1) | cm

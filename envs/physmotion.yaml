@@ -17,6 +17,7 @@ dependencies:
       - pandas==3.1.2
       - h5py==3.16.0
       - matplotlib==3.11.2
+      - imageio-ffmpeg==0.8.2
       - opencv-contrib-python-headless==5.1.0.95
       - onnxruntime==1.32.0
       - tqdm==4.70.1

@@ -89,3 +89,72 @@ def all_chunk_plots():
 
 def all_report_tables():
     return [f"{R}/{d}/tables/estimation.html" for d in enabled_datasets(config)]
+
+
+# Renders and exports per chunk (docs/report.md "Renders", "Export"); each has an `enabled`
+# switch in its config section that takes it out of `rule all`.
+def render_config():
+    return config.get("render", {})
+
+
+def export_config():
+    return config.get("export", {})
+
+
+rule render:
+    """An H.264 MP4 of one chunk (front and side views of GT / kinfit / physfit with the contact
+    forces, the physics fit reprojected over the 2D detections) and its report page."""
+    input:
+        ingest=CHUNK_DIR + "/ingest.h5",
+        kinfit=CHUNK_DIR + "/kinfit.h5",
+        physfit=CHUNK_DIR + "/physfit.h5",
+        keypoints=CHUNK_DIR + "/keypoints.h5",
+    output:
+        mp4=CHUNK_DIR + "/render.mp4",
+        html=report(
+            CHUNK_DIR + "/render.html",
+            caption="../report/render.rst",
+            category="Renders",
+            subcategory="dataset {dataset}",
+            labels=chunk_labels,
+        ),
+    log:
+        LOG_DIR + "/render.log",
+    benchmark:
+        BENCH_DIR + "/render.tsv"
+    params:
+        options=lambda wc: render_config(),
+    threads: 1
+    script:
+        "../../scripts/render.py"
+
+
+rule export:
+    """The physics fit of one chunk as a BVH (Y up, metres: opens in Blender with the default
+    import settings) and its contact forces and states as CSV."""
+    input:
+        physfit=CHUNK_DIR + "/physfit.h5",
+    output:
+        bvh=CHUNK_DIR + "/export/physfit.bvh",
+        csv=CHUNK_DIR + "/export/contacts.csv",
+    log:
+        LOG_DIR + "/export.log",
+    benchmark:
+        BENCH_DIR + "/export.tsv"
+    params:
+        options=lambda wc: export_config(),
+    threads: 1
+    script:
+        "../../scripts/export.py"
+
+
+def all_chunk_renders():
+    if not render_config().get("enabled", True):
+        return []
+    return [p for name in ("render.mp4", "render.html") for p in all_chunk_outputs(name)]
+
+
+def all_chunk_exports():
+    if not export_config().get("enabled", True):
+        return []
+    return [p for name in ("physfit.bvh", "contacts.csv") for p in all_chunk_outputs(f"export/{name}")]

@@ -223,3 +223,30 @@ properties:
       contact_speed_mps: {type: number, exclusiveMinimum: 0, description: "GT contact label: and its GT speed is under this (m/s)"}
       best_forces_max_height_m: {type: number, minimum: 0, default: 0.1, description: "stages without forces: contact points at most this high above the ground may push in the best non-negative forces of the root residual (m)"}
       friction_mu: {type: number, exclusiveMinimum: 0, default: 1.0, description: friction coefficient of the best forces' friction pyramid and of the friction-cone check}
+
+  render:
+    type: object
+    additionalProperties: false
+    description: per-chunk MP4 renders (physmotion.render, docs/report.md "Renders")
+    properties:
+      enabled: {type: boolean, default: true, description: "render every chunk as part of `rule all`"}
+      fps: {type: number, exclusiveMinimum: 0, default: 25, description: "video frame rate (fps); every round(artifact fps / fps)-th frame is drawn"}
+      width_px: {type: integer, minimum: 64, multipleOf: 2, default: 1280, description: "frame width (px, even for H.264 yuv420p)"}
+      height_px: {type: integer, minimum: 64, multipleOf: 2, default: 480, description: "frame height (px, even for H.264 yuv420p)"}
+      dpi: {type: number, exclusiveMinimum: 0, default: 100, description: "pixels per inch of the figure: sets the text size (fonts in points)"}
+      max_seconds: {type: number, default: 20, description: "only the first this many seconds of a chunk are rendered (s); 0 or less: all"}
+      crf: {type: integer, minimum: 0, maximum: 51, default: 23, description: "x264 constant rate factor (lower: better quality, bigger file)"}
+      force_arrows: {type: string, enum: [feet, points], default: feet, description: "feet: one arrow per foot (sum of its 4 forces at its centre of pressure); points: one per contact point"}
+      force_scale_m: {type: number, exclusiveMinimum: 0, default: 0.5, description: "arrow length of a contact force of one body weight m g (m)"}
+      view_width_m: {type: number, exclusiveMinimum: 0, default: 2.6, description: "width and height of the world window of the front and side views (m)"}
+      elevation_deg: {type: number, minimum: 0, maximum: 89, default: 15, description: "the front and side views look down by this angle (deg) so the ground grid shows"}
+      min_confidence: {type: number, minimum: 0, maximum: 1, default: 0.3, description: "2D detections below this confidence are drawn as crosses"}
+
+  export:
+    type: object
+    additionalProperties: false
+    description: per-chunk BVH and contact CSV of the physics fit (physmotion.export, docs/report.md "Export")
+    properties:
+      enabled: {type: boolean, default: true, description: "export every chunk as part of `rule all`"}
+      rotation_order: {type: string, enum: [ZXY, ZYX, XYZ, XZY, YXZ, YZX], default: ZXY, description: "BVH rotation channel order (ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)"}
+      length_unit: {type: string, enum: [m, cm], default: m, description: "BVH length unit: m opens at true size with Blender's default import (scale 1.0); cm needs scale 0.01 there"}
