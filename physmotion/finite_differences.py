@@ -59,8 +59,14 @@ class MotionDerivatives:
     frames: Tensor
 
 
-def _log_increment(q: Tensor) -> Tensor:
-    """log(R_{n-1}^T R_n) for consecutive quaternions along axis 0: (T-1, ..., 3)."""
+def log_increments(q: Tensor) -> Tensor:
+    """log(R_{n-1}^T R_n) for consecutive quaternions along axis 0: (T-1, ..., 3).
+
+    The body-frame rotation increments of (T, ..., 4) quaternions (w, x, y, z). For the local
+    rotations the same tensor is the input of the smoothness loss's angular accelerations
+    (``losses.angular_acceleration``): a caller that needs both computes it once and passes it
+    to each (``local_increments`` of :func:`finite_differences`).
+    """
     return quat_log(quat_mul(quat_conj(q[:-1]), q[1:]))
 
 
@@ -71,6 +77,7 @@ def finite_differences(
     fps: float,
     *,
     scheme: Scheme = "paper",
+    local_increments: Tensor | None = None,
 ) -> MotionDerivatives:
     """v and a of a sampled motion by supplementary A's finite differences (module docstring).
 
@@ -80,6 +87,8 @@ def finite_differences(
         local_quat: (T, 23, 4) joint rotations relative to their parents.
         fps: frames per second (dt = 1 / fps).
         scheme: "paper" (semi-implicit Euler pairing, O(dt)) or "central" (O(dt^2)).
+        local_increments: ``log_increments(local_quat)`` (T-1, 23, 3) if the caller already
+            has it (it is not recomputed; it must be of this ``local_quat``).
 
     Returns:
         MotionDerivatives for frames 1 .. T-2.
@@ -92,8 +101,15 @@ def finite_differences(
     if scheme not in ("paper", "central"):
         raise ValueError(f"scheme must be 'paper' or 'central', got {scheme!r}")
     dt = 1.0 / fps
-    phi0 = _log_increment(root_quat)  # (T-1, 3): increment n-1 -> n, index n-1
-    phij = _log_increment(local_quat).reshape(t - 1, -1)  # (T-1, 69)
+    phi0 = log_increments(root_quat)  # (T-1, 3): increment n-1 -> n, index n-1
+    if local_increments is None:
+        local_increments = log_increments(local_quat)
+    elif tuple(local_increments.shape) != (t - 1, *local_quat.shape[1:-1], 3):
+        raise ValueError(
+            f"local_increments: expected shape {(t - 1, *local_quat.shape[1:-1], 3)}, "
+            f"got {tuple(local_increments.shape)}"
+        )
+    phij = local_increments.reshape(t - 1, -1)  # (T-1, 69)
     dp = root_pos[1:] - root_pos[:-1]  # (T-1, 3)
     rot_n = quat_conj(root_quat[1:-1])  # R_n^T for the kept frames n = 1 .. T-2
     if scheme == "paper":

@@ -462,6 +462,10 @@ class KinfitLoss:
 
     Terms whose weight is 0 are not computed (reported as 0); without a pose prior there is no
     ``gmm`` term. ``beta_center``: the shape prior's centre (``None``: the mean body).
+
+    The detections are constant: their keypoint weights and NaN-free keypoints
+    (``losses.keypoint_weights``) are computed once, on first use, per dtype and device, not
+    on every evaluation (replace ``det`` by ``dataclasses.replace``, not by assignment).
     """
 
     det: Detections
@@ -473,26 +477,55 @@ class KinfitLoss:
     sigma_px: float = GM_SIGMA_PX
     gmm_approximation: str = "exact"
     beta_center: Tensor | None = None
+    _weighted: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
-    def terms(self, motion: Motion, scale: Tensor, beta: Tensor) -> dict[str, Tensor]:
-        """The unweighted terms (``TERMS``) with a nonzero weight."""
+    def weighted_keypoints(self, like: Tensor) -> dict[str, tuple[Tensor, Tensor]]:
+        """``{"2d": ..., "3d": ...}``: ``keypoint_weights`` of the detections in the dtype and
+        on the device of ``like`` (cached)."""
+        key = (like.dtype, str(like.device), float(self.min_confidence))
+        if key not in self._weighted:
+            d = self.det
+            conf = d.confidence.to(dtype=like.dtype, device=like.device)
+            self._weighted[key] = {
+                name: keypoint_weights(
+                    kp.to(dtype=like.dtype, device=like.device), conf, self.min_confidence
+                )
+                for name, kp in (("2d", d.keypoints2d), ("3d", d.keypoints3d))
+            }
+        return self._weighted[key]
+
+    def terms(
+        self,
+        motion: Motion,
+        scale: Tensor,
+        beta: Tensor,
+        *,
+        local_increments: Tensor | None = None,
+    ) -> dict[str, Tensor]:
+        """The unweighted terms (``TERMS``) with a nonzero weight.
+
+        ``local_increments``: ``finite_differences.log_increments(motion.local_quat)`` if the
+        caller has it already (the physics fit shares it with its finite differences).
+        """
         w = self.weights
         d = self.det
         out: dict[str, Tensor] = {}
+        if w["w_2d"] > 0 or w["w_3d"] > 0:
+            weighted = self.weighted_keypoints(motion.joints)
         if w["w_2d"] > 0:
             out["2d"] = reprojection_loss(
                 motion.joints,
-                d.keypoints2d,
-                d.confidence,
+                None,
+                None,
                 d.K,
                 d.R,
                 d.t,
                 sigma_px=self.sigma_px,
-                min_confidence=self.min_confidence,
+                weighted=weighted["2d"],
             )
         if w["w_3d"] > 0:
             out["3d"] = root_relative_3d_loss(
-                motion.joints, d.keypoints3d, d.confidence, d.R, scale, self.min_confidence
+                motion.joints, None, None, d.R, scale, weighted=weighted["3d"]
             )
         if w["w_scale"] > 0:
             out["scale"] = scale_prior(scale)
@@ -506,7 +539,9 @@ class KinfitLoss:
                 self.gmm_approximation,  # type: ignore[arg-type]
             ).mean()
         if (w["w_thetaacc"] > 0 or w["w_pacc"] > 0) and motion.joints.shape[0] >= 3:
-            smooth = smoothness_terms(motion.local_quat, motion.joints, self.fps)
+            smooth = smoothness_terms(
+                motion.local_quat, motion.joints, self.fps, increments=local_increments
+            )
             for name in ("thetaacc", "pacc"):
                 if w[f"w_{name}"] > 0:
                     out[name] = smooth[name]

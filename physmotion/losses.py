@@ -34,7 +34,8 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from physmotion.rotations import Tensor, quat_conj, quat_log, quat_mul
+from physmotion.finite_differences import log_increments
+from physmotion.rotations import Tensor
 
 ArrayLike = Tensor | np.ndarray | float
 
@@ -97,6 +98,10 @@ def keypoint_weights(
     The weight is the confidence where the keypoint counts, else exactly 0. A keypoint counts
     where its confidence is finite, positive and ``>= min_confidence`` and every coordinate is
     finite. Keypoints that do not count are replaced by 0 (their value is never used).
+
+    The data terms call it on every evaluation unless given its result (``weighted`` of
+    :func:`reprojection_loss` and :func:`root_relative_3d_loss`): a fit whose detections are
+    constant computes it once.
     """
     finite = torch.isfinite(keypoints).all(-1)
     conf_ok = torch.isfinite(confidence) & (confidence > 0) & (confidence >= min_confidence)
@@ -153,14 +158,16 @@ def geman_mcclure(residual_sq: Tensor, sigma: float = GM_SIGMA_PX) -> Tensor:
 
 def reprojection_loss(
     joints_world: Tensor,
-    keypoints2d: ArrayLike,
-    confidence: ArrayLike,
+    keypoints2d: ArrayLike | None,
+    confidence: ArrayLike | None,
     K: ArrayLike,
     R: ArrayLike,
     t: ArrayLike,
     sigma_px: float = GM_SIGMA_PX,
     min_confidence: float = 0.0,
     min_depth: float = MIN_DEPTH_M,
+    *,
+    weighted: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """``L_pose2d`` (supplementary A) without its weight ``w_2d``: robust reprojection error.
 
@@ -177,13 +184,15 @@ def reprojection_loss(
         joints_world: (T, K, 3) model joints, metres, world frame (K = 24 for our skeleton).
         keypoints2d: (T, K, 2) detections, pixels. confidence: (T, K) in [0, 1].
         K, R, t: the camera (``x_cam = R x_world + t``).
+        weighted: ``keypoint_weights(keypoints2d, confidence, min_confidence)`` computed
+            beforehand (in the joints' dtype), for a caller that evaluates the loss many times
+            on the same detections; ``keypoints2d``, ``confidence`` and ``min_confidence`` are
+            then not used (they may be ``None``).
     """
-    n, k = joints_world.shape[:2]
-    kp = _as(keypoints2d, joints_world)
-    conf = _as(confidence, joints_world)
-    _check_frames("keypoints2d", kp, (n, k, 2))
-    _check_frames("confidence", conf, (n, k))
-    w, kp = keypoint_weights(kp, conf, min_confidence)
+    n = joints_world.shape[0]
+    w, kp = _weighted_keypoints(
+        "keypoints2d", keypoints2d, confidence, min_confidence, joints_world, 2, weighted
+    )
     uv = project_points(joints_world, K, R, t, min_depth=min_depth)
     r2 = ((uv - kp) ** 2).sum(-1)
     # Redundant while min_depth keeps uv finite; keeps a masked keypoint's value exactly 0 if
@@ -195,6 +204,29 @@ def reprojection_loss(
 # ---------------------------------------------------------------------------------------------
 # 3D: root-relative keypoints up to scale (L_pose3d) and the scale
 # ---------------------------------------------------------------------------------------------
+
+
+def _weighted_keypoints(
+    name: str,
+    keypoints: ArrayLike | None,
+    confidence: ArrayLike | None,
+    min_confidence: float,
+    like: Tensor,
+    dim: int,
+    weighted: tuple[Tensor, Tensor] | None,
+) -> tuple[Tensor, Tensor]:
+    """:func:`keypoint_weights` of the raw inputs, or the given ``weighted`` pair, checked."""
+    n, k = like.shape[:2]
+    if weighted is None:
+        kp = _as(keypoints, like)  # type: ignore[arg-type]
+        conf = _as(confidence, like)  # type: ignore[arg-type]
+        _check_frames(name, kp, (n, k, dim))
+        _check_frames("confidence", conf, (n, k))
+        return keypoint_weights(kp, conf, min_confidence)
+    w, kp = weighted
+    _check_frames(f"{name} (weighted)", kp, (n, k, dim))
+    _check_frames("weights", w, (n, k))
+    return w, kp
 
 
 def _root_relative_cam(joints_world: Tensor, R: ArrayLike) -> Tensor:
@@ -213,11 +245,13 @@ def _frame_scale(scale: ArrayLike, like: Tensor, n: int) -> Tensor:
 
 def root_relative_3d_loss(
     joints_world: Tensor,
-    keypoints3d_cam: ArrayLike,
-    confidence: ArrayLike,
+    keypoints3d_cam: ArrayLike | None,
+    confidence: ArrayLike | None,
     R: ArrayLike,
     scale: ArrayLike = 1.0,
     min_confidence: float = 0.0,
+    *,
+    weighted: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """``L_pose3d``'s data part (supplementary A) without ``w_3d``: ``||R p_rel - s p_pe,rel||^2``.
 
@@ -236,13 +270,13 @@ def root_relative_3d_loss(
     Args:
         joints_world: (T, K, 3) model joints, metres. keypoints3d_cam: (T, K, 3).
         confidence: (T, K). R: (3, 3). scale: () or (T,).
+        weighted: ``keypoint_weights(keypoints3d_cam, confidence, min_confidence)`` computed
+            beforehand, as in :func:`reprojection_loss`.
     """
-    n, k = joints_world.shape[:2]
-    kp = _as(keypoints3d_cam, joints_world)
-    conf = _as(confidence, joints_world)
-    _check_frames("keypoints3d_cam", kp, (n, k, 3))
-    _check_frames("confidence", conf, (n, k))
-    w, kp = keypoint_weights(kp, conf, min_confidence)
+    n = joints_world.shape[0]
+    w, kp = _weighted_keypoints(
+        "keypoints3d_cam", keypoints3d_cam, confidence, min_confidence, joints_world, 3, weighted
+    )
     s = _frame_scale(scale, joints_world, n)
     diff = _root_relative_cam(joints_world, R) - s * kp
     d2 = (diff * diff).sum(-1)
@@ -340,7 +374,7 @@ def linear_acceleration(points: Tensor, fps: float) -> Tensor:
     return (points[2:] - 2.0 * points[1:-1] + points[:-2]) / (dt * dt)
 
 
-def angular_acceleration(quats: Tensor, fps: float) -> Tensor:
+def angular_acceleration(quats: Tensor, fps: float, *, increments: Tensor | None = None) -> Tensor:
     """(T - 2, N, 3) body-frame angular accelerations (rad/s^2) of (T, N, 4) rotations.
 
     ``omega_t = log(q_t^* q_{t+1}) / dt`` is the body-frame angular velocity over step t -> t+1
@@ -349,9 +383,19 @@ def angular_acceleration(quats: Tensor, fps: float) -> Tensor:
     to frame t = 1 .. T-2. For local (parent-relative) rotations this is the joint's own angular
     acceleration relative to its parent. Invariant to quaternion sign flips (``quat_log`` takes
     the short way) and exact for rotations about a fixed axis.
+
+    ``increments``: ``finite_differences.log_increments(quats)`` (T-1, N, 3) if the caller
+    already has it (the physics fit shares it with the finite differences); not recomputed.
     """
     dt = _check_fps(fps, quats.shape[0])
-    omega = quat_log(quat_mul(quat_conj(quats[:-1]), quats[1:])) / dt  # (T-1, N, 3)
+    if increments is None:
+        increments = log_increments(quats)
+    elif tuple(increments.shape) != (quats.shape[0] - 1, *quats.shape[1:-1], 3):
+        raise ValueError(
+            f"increments: expected shape {(quats.shape[0] - 1, *quats.shape[1:-1], 3)}, "
+            f"got {tuple(increments.shape)}"
+        )
+    omega = increments / dt  # (T-1, N, 3)
     return (omega[1:] - omega[:-1]) / dt
 
 
@@ -365,7 +409,9 @@ def position_acceleration_loss(joints_world: Tensor, fps: float) -> Tensor:
     return (acc * acc).sum(-1).mean()
 
 
-def angle_acceleration_loss(quats: Tensor, fps: float) -> Tensor:
+def angle_acceleration_loss(
+    quats: Tensor, fps: float, *, increments: Tensor | None = None
+) -> Tensor:
     """Eq. 7's ``(1 / n_joints) ||theta''_t||^2`` without ``w_thetaacc``, the mean over frames.
 
     ``theta''`` the angular acceleration of each of the N rotations (T, N, 4)
@@ -377,15 +423,26 @@ def angle_acceleration_loss(quats: Tensor, fps: float) -> Tensor:
     true angular acceleration, independent of the reference rotation, with no wrap at pi and
     no dependence on the distance from the identity (the exp map's differential is the
     identity only at 0); it is also what the dynamics loss differentiates.
+    ``increments``: as in :func:`angular_acceleration`.
     """
-    acc = angular_acceleration(quats, fps)
+    acc = angular_acceleration(quats, fps, increments=increments)
     return (acc * acc).sum(-1).mean()
 
 
-def smoothness_terms(quats: Tensor, joints_world: Tensor, fps: float) -> dict[str, Tensor]:
-    """The two unweighted terms of eq. 7: ``{"thetaacc": ..., "pacc": ...}``."""
+def smoothness_terms(
+    quats: Tensor,
+    joints_world: Tensor,
+    fps: float,
+    *,
+    increments: Tensor | None = None,
+) -> dict[str, Tensor]:
+    """The two unweighted terms of eq. 7: ``{"thetaacc": ..., "pacc": ...}``.
+
+    ``increments``: ``finite_differences.log_increments(quats)`` if already computed
+    (:func:`angular_acceleration`).
+    """
     return {
-        "thetaacc": angle_acceleration_loss(quats, fps),
+        "thetaacc": angle_acceleration_loss(quats, fps, increments=increments),
         "pacc": position_acceleration_loss(joints_world, fps),
     }
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,7 +49,7 @@ from physmotion import physics_losses as pl
 from physmotion.body import BodyParams, body_params, contact_points_world
 from physmotion.dynamics import GRAVITY, root_residual, tune_malloc
 from physmotion.errors import InputError, check_values, reject_unknown_keys
-from physmotion.finite_differences import finite_differences
+from physmotion.finite_differences import MotionDerivatives, finite_differences, log_increments
 from physmotion.io.artifacts import (
     CAMERA_KEYS,
     Artifact,
@@ -264,7 +264,9 @@ class PhysfitLoss:
     k_margin_m: float = 0.0
     fd_scheme: str = "paper"
 
-    def state(self, model: PhysicsModel) -> PhysicsState:
+    def _state(self, model: PhysicsModel) -> tuple[PhysicsState, MotionDerivatives, Tensor]:
+        """The state, the finite differences and the local rotations' log increments (the
+        latter shared by the finite differences and the smoothness term ``thetaacc``)."""
         motion = model.kin()
         body = body_params(motion.bone_lengths)
         unit = pl.force_unit(body.mass.sum())
@@ -272,12 +274,14 @@ class PhysfitLoss:
         forces = scaled * unit
         points = contact_points_world(motion.joints, motion.global_quat, body)
         contact = pl.contact_variable(scaled, self.k1, self.k2)
+        increments = log_increments(motion.local_quat)
         fd = finite_differences(
             motion.root_pos,
             motion.root_quat,
             motion.local_quat,
             self.fps,
             scheme=self.fd_scheme,  # type: ignore[arg-type]
+            local_increments=increments,
         )
         res = root_residual(
             fd.root_pos,
@@ -289,7 +293,11 @@ class PhysfitLoss:
             body,
             validate=False,
         )
-        return PhysicsState(motion, body, scaled, forces, points, contact, res.per_kg)
+        st = PhysicsState(motion, body, scaled, forces, points, contact, res.per_kg)
+        return st, fd, increments
+
+    def state(self, model: PhysicsModel) -> PhysicsState:
+        return self._state(model)[0]
 
     def physics_terms(self, st: PhysicsState) -> dict[str, Tensor]:
         """The unweighted physics terms with a nonzero weight."""
@@ -312,10 +320,79 @@ class PhysfitLoss:
 
     def __call__(self, model: PhysicsModel) -> tuple[Tensor, dict[str, Tensor]]:
         """Total loss and the weighted terms by name."""
-        st = self.state(model)
-        terms = self.kin_loss.terms(st.motion, model.kin.scale, model.kin.beta)
+        st, _, increments = self._state(model)
+        terms = self.kin_loss.terms(
+            st.motion, model.kin.scale, model.kin.beta, local_increments=increments
+        )
         terms.update(self.physics_terms(st))
         return weighted_sum(terms, {**self.kin_loss.weights, **self.weights})
+
+    def held_motion(self, model: PhysicsModel) -> Callable[[], tuple[Tensor, dict[str, Tensor]]]:
+        """The loss as a function of the contact forces alone, the motion held (the warm-up).
+
+        Everything that depends on the motion alone (the motion, body, contact points, finite
+        differences, the kinematic terms) is computed once, now, at ``model.kin``'s current
+        parameters; each call of the returned function evaluates only the forces and the
+        terms that depend on them (contact variable, e / edot / pen, friction, cap, dynamics).
+        The root residual is affine in the forces (``tau - J^T f``, J of the motion alone), so
+        it is the residual without forces plus the forces' part through its Jacobian, both
+        taken once from ``dynamics.root_residual``. The values equal :meth:`__call__`'s to
+        round-off as long as the motion's parameters are not changed; the gradient reaches
+        the forces' parameters only.
+        """
+        w = self.weights
+        with torch.no_grad():
+            held, fd, increments = self._state(model)
+            kin_terms = self.kin_loss.terms(
+                held.motion, model.kin.scale, model.kin.beta, local_increments=increments
+            )
+            unit = pl.force_unit(held.body.mass.sum())
+            mass = held.body.mass.sum()
+        wrench0 = jacobian = None
+        if w["w_dynamics"] > 0:
+            wrench0, jacobian = _residual_affine_map(fd, held.body)
+        weights = {**self.kin_loss.weights, **self.weights}
+
+        def loss() -> tuple[Tensor, dict[str, Tensor]]:
+            scaled = model.forces()
+            forces = scaled * unit
+            residual = held.residual_per_kg
+            if wrench0 is not None and jacobian is not None:
+                f = forces[1:-1].reshape(forces.shape[0] - 2, -1, 1)
+                wrench = wrench0 + torch.bmm(jacobian, f)[..., 0]
+                residual = wrench / mass.to(wrench.dtype)
+            st = PhysicsState(
+                held.motion,
+                held.body,
+                scaled,
+                forces,
+                held.points,
+                pl.contact_variable(scaled, self.k1, self.k2),
+                residual,
+            )
+            terms = dict(kin_terms)
+            terms.update(self.physics_terms(st))
+            return weighted_sum(terms, weights)
+
+        return loss
+
+
+def _residual_affine_map(fd: MotionDerivatives, body: BodyParams) -> tuple[Tensor, Tensor]:
+    """``(r0, J)`` with ``root_residual(..., forces).wrench = r0 + J forces`` for the held
+    motion: r0 (T', 6) the wrench without forces, J (T', 6, 24) its derivative in the frame's
+    (8, 3) forces (exact: the residual is affine in the forces; one forward and 6 backward
+    passes of ``dynamics.root_residual``, whose frames are independent)."""
+    shape = (fd.v.shape[0], pl.N_CONTACTS, 3)
+    zero = torch.zeros(shape, dtype=fd.v.dtype, device=fd.v.device, requires_grad=True)
+    with torch.enable_grad():
+        wrench = root_residual(
+            fd.root_pos, fd.root_quat, fd.local_quat, fd.v, fd.a, zero, body, validate=False
+        ).wrench
+        rows = [
+            torch.autograd.grad(wrench[:, c].sum(), zero, retain_graph=c < 5)[0] for c in range(6)
+        ]
+    jacobian = torch.stack([r.reshape(r.shape[0], -1) for r in rows], dim=1)
+    return wrench.detach(), jacobian.detach()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -461,9 +538,10 @@ def fit_physics(
         # the motion to fit the initial forces (docs/physfit.md).
         for p in kin_model.parameters():
             p.requires_grad_(False)
+        # Only the forces change: the motion-only quantities are computed once.
         warmup = run_lbfgs(
             model,
-            lambda: loss(model),
+            loss.held_motion(model),
             int(cfg["force_warmup_iterations"]),
             history_size=int(cfg["history_size"]),
             lr=float(cfg["lr"]),

@@ -153,14 +153,20 @@ class PosePrior:
         return self.features(quat_log(local_quat))
 
     def _torch_params(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, ...]:
+        """``(P, mu P, const)`` in ``dtype`` (computed in float64, cached): ``P`` (D, K D) the
+        precision factors side by side (``P[:, k D:(k + 1) D] = P_k``), ``mu P`` (K, D) the
+        rows ``mu_k P_k``, ``const`` (K,) ``log w_k + log det P_k - D/2 log(2 pi)``."""
         key = (dtype, str(device))
         if key not in self._cache:
             prec = _precision_cholesky(self.covariances)
+            k, d = self.means.shape
             log_det = np.log(np.diagonal(prec, axis1=-2, axis2=-1)).sum(-1)
-            # log w_k + log det P_k - D/2 log(2 pi): the component's constant.
-            const = np.log(self.weights) + log_det - 0.5 * self.dim * math.log(2.0 * math.pi)
+            const = np.log(self.weights) + log_det - 0.5 * d * math.log(2.0 * math.pi)
+            prec_cat = prec.transpose(1, 0, 2).reshape(d, k * d)
+            mu_prec = np.einsum("kd,kde->ke", self.means, prec)
             self._cache[key] = tuple(
-                torch.as_tensor(a, dtype=dtype, device=device) for a in (self.means, prec, const)
+                torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+                for a in (prec_cat, mu_prec, const)
             )
         return self._cache[key]
 
@@ -168,9 +174,10 @@ class PosePrior:
         """(..., K) ``log(w_k N(x; mu_k, Sigma_k))`` of (..., D) features (differentiable)."""
         if x.shape[-1] != self.dim:
             raise ValueError(f"pose prior: features have {x.shape[-1]} dims, the prior {self.dim}")
-        means, prec, const = self._torch_params(x.dtype, x.device)
-        # y_k = (x - mu_k) P_k, so ||y_k||^2 is the Mahalanobis term.
-        y = torch.einsum("...kd,kde->...ke", x[..., None, :] - means, prec)
+        prec_cat, mu_prec, const = self._torch_params(x.dtype, x.device)
+        # y_k = (x - mu_k) P_k = x P_k - mu_k P_k: one (..., D) x (D, K D) matrix product for
+        # all components, so ||y_k||^2 is the Mahalanobis term.
+        y = (x @ prec_cat).unflatten(-1, mu_prec.shape) - mu_prec
         return const - 0.5 * (y * y).sum(-1)
 
     def negative_log_likelihood(self, x: Tensor, approximation: Approximation = "exact") -> Tensor:

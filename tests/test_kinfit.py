@@ -464,3 +464,59 @@ def test_model_parameters_are_the_papers_variables():
         m = model()
     expected = quat_mul(base.local_quat[8, 3], quat_exp(torch.tensor([0.1, 0.0, 0.0], dtype=F64)))
     np.testing.assert_allclose(m.local_quat[8, 3].numpy(), expected.numpy(), atol=1e-12)
+
+
+def test_the_loss_computes_the_keypoint_weights_once_and_matches_the_raw_losses(monkeypatch):
+    """KinfitLoss caches ``keypoint_weights`` of its (constant) detections: the 2D and 3D terms
+    equal the losses' raw-input path bit for bit (NaN, zero and low confidences included), the
+    weights are computed on the first evaluation only, and ``dataclasses.replace`` with other
+    detections starts a fresh cache."""
+    import dataclasses
+
+    from physmotion import losses
+
+    ss = _shape_space()
+    base = _base_motion(10, 2)
+    gt = _ground_truth(base, ss, np.array([0.03, -0.04]), seed=3)
+    det = _detections(gt.joints, confidence=0.8)
+    rng = np.random.default_rng(5)
+    det.keypoints2d = det.keypoints2d + torch.as_tensor(rng.normal(0, 5.0, det.keypoints2d.shape))
+    det.keypoints2d[2, 4] = float("nan")
+    det.keypoints3d[3, 7, 1] = float("inf")
+    det.confidence[1, :3] = 0.1  # below min_confidence
+    det.confidence[5, 9] = float("nan")
+    det.confidence[6, 10] = 0.0
+    loss = kf.KinfitLoss(det, kf.DEFAULT_CONFIG["weights"], FPS, ss, min_confidence=0.3)
+    model = kf.KinematicModel(base, ss, torch.tensor([0.01, 0.0], dtype=F64), 1.03)
+    calls = []
+    real = kf.keypoint_weights
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(kf, "keypoint_weights", counting)
+    for _ in range(3):
+        motion = model()
+        terms = loss.terms(motion, model.scale, model.beta)
+    monkeypatch.undo()
+    assert len(calls) == 2  # 2D and 3D, once
+    raw2 = losses.reprojection_loss(
+        motion.joints, det.keypoints2d, det.confidence, det.K, det.R, det.t,
+        sigma_px=loss.sigma_px, min_confidence=0.3,
+    )  # fmt: skip
+    raw3 = losses.root_relative_3d_loss(
+        motion.joints, det.keypoints3d, det.confidence, det.R, model.scale, 0.3
+    )
+    assert torch.equal(terms["2d"], raw2) and torch.equal(terms["3d"], raw3)
+    g_cached = torch.autograd.grad(
+        terms["2d"] + terms["3d"], model.joint_offset.knot_values, retain_graph=True
+    )
+    g_raw = torch.autograd.grad(raw2 + raw3, model.joint_offset.knot_values)
+    assert torch.equal(g_cached[0], g_raw[0])
+    assert torch.isfinite(terms["2d"]) and float(terms["2d"].detach()) > 0
+    other = dataclasses.replace(loss, det=_detections(gt.joints, confidence=0.8))
+    with torch.no_grad():
+        motion = model()
+        plain = other.terms(motion, model.scale, model.beta)["2d"]
+    assert float(plain) < float(terms["2d"].detach())

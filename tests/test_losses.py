@@ -576,3 +576,84 @@ def test_weighted_sum_keeps_terms_by_name():
         weighted_sum({"bogus": x}, DEFAULT_WEIGHTS)
     with pytest.raises(ValueError):
         weighted_sum({}, DEFAULT_WEIGHTS)
+
+
+# ---------------------------------------------------------------------------------------------
+# Precomputed inputs (a fit computes them once): keypoint weights, log increments
+# ---------------------------------------------------------------------------------------------
+
+
+def test_data_terms_with_precomputed_keypoint_weights_equal_the_raw_inputs(scene):
+    """``weighted=keypoint_weights(...)`` gives bit-for-bit the value and gradient of the raw
+    (NaN, zero-confidence, below-threshold) inputs; the raw arguments are then unused."""
+    cam = scene["cam"]
+    rng = np.random.default_rng(12)
+    kp2 = scene["kp2d"] + rng.normal(scale=15.0, size=scene["kp2d"].shape)
+    kp3 = scene["kp3d"] + rng.normal(scale=0.02, size=scene["kp3d"].shape)
+    kp2, conf, *_ = _with_bad_keypoints(kp2, scene["conf"])
+    kp3 = np.where(np.isnan(kp2[..., :1]), np.nan, kp3)
+    conf = np.where(np.arange(J) < 3, 0.2, conf)  # below min_confidence
+    joints = scene["joints"] + 0.01
+    like = joints.to(torch.float64)
+    w2 = losses.keypoint_weights(losses._as(kp2, like), losses._as(conf, like), 0.3)
+    w3 = losses.keypoint_weights(losses._as(kp3, like), losses._as(conf, like), 0.3)
+    s = torch.tensor(1.1, dtype=torch.float64)
+    pairs = [
+        (
+            lambda jw: reprojection_loss(jw, kp2, conf, *_cam_args(cam), min_confidence=0.3),
+            lambda jw: reprojection_loss(jw, None, None, *_cam_args(cam), weighted=w2),
+        ),
+        (
+            lambda jw: root_relative_3d_loss(jw, kp3, conf, cam.R, s, min_confidence=0.3),
+            lambda jw: root_relative_3d_loss(jw, None, None, cam.R, s, weighted=w3),
+        ),
+    ]
+    for raw, cached in pairs:
+        v_raw, (g_raw,) = _loss_and_grad(raw, joints)
+        v_cached, (g_cached,) = _loss_and_grad(cached, joints)
+        assert v_raw.item() > 0 and torch.isfinite(g_raw).all()
+        assert torch.equal(v_raw, v_cached)
+        assert torch.equal(g_raw, g_cached)
+    with pytest.raises(ValueError, match="weights"):
+        reprojection_loss(joints, None, None, *_cam_args(cam), weighted=(w2[0][:, :5], w2[1]))
+    with pytest.raises(ValueError, match="keypoints3d_cam"):
+        root_relative_3d_loss(joints[:, :5], None, None, cam.R, s, weighted=w3)
+
+
+def test_smoothness_with_shared_log_increments_equals_the_plain_call():
+    """``increments=log_increments(q)`` (what the physics fit shares with its finite
+    differences) gives exactly the plain values and gradients; a wrong shape is an error."""
+    from physmotion.finite_differences import finite_differences, log_increments
+
+    m = _motion(frames=9, seed=4)
+    q = m["local_quat"].clone().requires_grad_(True)
+    p = m["joints"].clone().requires_grad_(True)
+
+    def plain():
+        return smoothness_terms(q, p, FPS)["thetaacc"]
+
+    def shared():
+        inc = log_increments(q)
+        fd = finite_differences(m["root_pos"], m["root_quat"], q, FPS, local_increments=inc)
+        return smoothness_terms(q, p, FPS, increments=inc)["thetaacc"], fd
+
+    v_plain = plain()
+    (g_plain,) = torch.autograd.grad(v_plain, q)
+    v_shared, fd = shared()
+    (g_shared,) = torch.autograd.grad(v_shared, q)
+    assert torch.equal(v_plain, v_shared) and torch.equal(g_plain, g_shared)
+    ref = finite_differences(m["root_pos"], m["root_quat"], q, FPS)
+    assert torch.equal(fd.v, ref.v) and torch.equal(fd.a, ref.a)
+    inc = log_increments(m["local_quat"])
+    torch.testing.assert_close(
+        angular_acceleration(m["local_quat"], FPS, increments=inc),
+        angular_acceleration(m["local_quat"], FPS),
+        rtol=0,
+        atol=0,
+    )
+    with pytest.raises(ValueError, match="increments"):
+        angular_acceleration(m["local_quat"], FPS, increments=inc[1:])
+    with pytest.raises(ValueError, match="local_increments"):
+        finite_differences(
+            m["root_pos"], m["root_quat"], m["local_quat"], FPS, local_increments=inc[:, :5]
+        )

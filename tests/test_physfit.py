@@ -532,6 +532,96 @@ def test_the_gradient_matches_central_differences_along_random_directions():
     assert set(weighted) == set(pl.PHYSICS_TERMS)
 
 
+def _held_and_full(seed: int, scheme: str, overrides=None):
+    """A tiny fit with the motion's parameters frozen, its loss (physics weights updated by
+    ``overrides``) and the held-motion loss."""
+    model, loss = _tiny_fit(seed=seed)
+    weights = {**loss.weights, **(overrides or {})}
+    loss = dataclasses.replace(loss, fd_scheme=scheme, weights=weights)
+    for p in model.kin.parameters():
+        p.requires_grad_(False)
+    return model, loss, loss.held_motion(model)
+
+
+@pytest.mark.parametrize("scheme", ["paper", "central"])
+@pytest.mark.parametrize("w_dynamics", [None, 0.0])
+def test_the_held_motion_loss_equals_the_full_loss_in_value_and_force_gradient(scheme, w_dynamics):
+    """The force warm-up's cached loss (motion-only quantities computed once, the residual
+    through its affine map in the forces) at random force parameters: every weighted term and
+    the forces' gradient equal the full loss's to round-off; the motion is not touched."""
+    overrides = None if w_dynamics is None else {"w_dynamics": w_dynamics}
+    model, loss, held = _held_and_full(5, scheme, overrides)
+    motion_before = [p.detach().clone() for p in model.kin.parameters()]
+    params = list(model.forces.parameters())
+    rng = np.random.default_rng(4)
+    for trial in range(3):
+        if trial:
+            with torch.no_grad():
+                for p in params:
+                    p.add_(torch.as_tensor(rng.normal(0, 0.3 / 30.0, p.shape)))
+        results = []
+        for fn in (held, lambda: loss(model)):
+            for p in params:
+                p.grad = None
+            total, weighted = fn()
+            total.backward()
+            results.append((total.detach(), weighted, [p.grad.clone() for p in params]))
+        (t_h, w_h, g_h), (t_f, w_f, g_f) = results
+        assert list(w_h) == list(w_f)
+        assert float(t_h) == pytest.approx(float(t_f), rel=1e-12, abs=1e-14)
+        for name in w_f:
+            value = float(w_f[name].detach())
+            assert float(w_h[name].detach()) == pytest.approx(value, rel=1e-11, abs=1e-14)
+        for a, b in zip(g_h, g_f, strict=True):
+            assert float((a - b).abs().max()) <= 1e-11 * max(float(b.abs().max()), 1.0)
+        assert w_dynamics == 0.0 or float(w_f["dynamics"].detach()) > 0
+    for p, q in zip(model.kin.parameters(), motion_before, strict=True):
+        assert torch.equal(p, q) and p.grad is None
+
+
+def test_the_cached_force_warmup_gives_the_uncached_warmup_result():
+    """L-BFGS on the held-motion loss and on the full loss with the motion frozen (as
+    fit_physics ran its warm-up before the cache): the same forces, loss history and
+    iteration counts to 1e-10."""
+    runs = []
+    for cached in (True, False):
+        model, loss, held = _held_and_full(7, "paper")
+        fn = held if cached else (lambda loss=loss, model=model: loss(model))
+        res = kf.run_lbfgs(model, fn, 15, term_names=pf.TERMS)
+        runs.append((res, [p.detach().clone() for p in model.forces.parameters()]))
+    (r_c, p_c), (r_u, p_u) = runs
+    assert r_c.iterations == r_u.iterations == 15
+    assert r_c.evaluations == r_u.evaluations
+    assert r_c.stop_reason == r_u.stop_reason
+    assert r_c.history["total"][-1] < 0.5 * r_c.history["total"][0]
+    for name, values in r_u.history.items():
+        np.testing.assert_allclose(r_c.history[name], values, rtol=1e-10, atol=1e-12)
+    for a, b in zip(p_c, p_u, strict=True):
+        assert float((a - b).abs().max()) < 1e-10
+
+
+def test_fit_physics_warms_up_with_the_held_motion_loss(monkeypatch):
+    """fit_physics runs its force warm-up on ``PhysfitLoss.held_motion`` (the cached loss)."""
+    calls = []
+    original = pf.PhysfitLoss.held_motion
+
+    def spy(self, model):
+        calls.append(model)
+        return original(self, model)
+
+    monkeypatch.setattr(pf.PhysfitLoss, "held_motion", spy)
+    ss = _shape_space()
+    base = _base_motion(12, 0)
+    gt = _ground_truth(base, ss, np.array([0.02, 0.05]), seed=1)
+    det = _detections(gt.joints, confidence=0.9)
+    beta0 = torch.tensor([0.01, -0.02], dtype=F64)
+    cfg = {"iterations": 2, "force_warmup_iterations": 3, "progress": False}
+    res = pf.fit_physics(base, det, ss, _prior(), FPS, cfg, {"progress": False},
+                         beta0=beta0, scale0=1.0)  # fmt: skip
+    assert len(calls) == 1
+    assert res.info["warmup_iterations"] == 3
+
+
 # --- 9. the physics weights at zero ----------------------------------------------------------
 
 

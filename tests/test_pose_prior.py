@@ -334,3 +334,32 @@ def test_snakemake_script(tmp_path):
     smk.params.options = {"pose_prior": {"n_components": 8}}
     with pytest.raises(InputError, match="unknown config key"):
         runpy.run_path(str(REPO / "scripts" / "pose_prior.py"), init_globals={"snakemake": smk})
+
+
+def test_component_density_by_one_matrix_product_equals_the_centred_formula():
+    """``x P - mu P`` (one GEMM, ``mu_k P_k`` precomputed) against the centred
+    ``(x - mu_k) P_k`` of the definition, float64, random priors and inputs (features up to
+    and beyond the axis-angle range, D = 54 and 6): 1e-10."""
+    for k, d, seed in ((8, 3 * len(PRIOR_JOINTS), 0), (3, 6, 1)):
+        prior = _random_prior(k=k, d=d, seed=seed)
+        rng = np.random.default_rng(seed + 20)
+        x = torch.as_tensor(rng.uniform(-4.0, 4.0, size=(200, d)), dtype=F64)
+        prec = torch.as_tensor(prior.precision_cholesky)
+        means = torch.as_tensor(prior.means)
+        log_det = torch.log(torch.diagonal(prec, dim1=-2, dim2=-1)).sum(-1)
+        const = torch.as_tensor(prior.log_weights) + log_det - 0.5 * d * math.log(2 * math.pi)
+        y = torch.einsum("nkd,kde->nke", x[:, None, :] - means, prec)
+        ref = const - 0.5 * (y * y).sum(-1)
+        comp = prior.component_log_density(x)
+        assert comp.shape == (200, k)
+        torch.testing.assert_close(comp, ref, rtol=0, atol=1e-10)
+        # the gradient too, and any leading shape
+        xg = x.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(prior.negative_log_likelihood(xg).sum(), xg)
+        xr = x.clone().requires_grad_(True)
+        yr = torch.einsum("nkd,kde->nke", xr[:, None, :] - means, prec)
+        nll = -torch.logsumexp(const - 0.5 * (yr * yr).sum(-1), -1)
+        (g_ref,) = torch.autograd.grad(nll.sum(), xr)
+        torch.testing.assert_close(g, g_ref, rtol=0, atol=1e-10)
+        batched = prior.component_log_density(x.reshape(4, 50, d))
+        torch.testing.assert_close(batched.reshape(200, k), comp, rtol=0, atol=1e-12)
