@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -154,3 +156,41 @@ def test_bad_config_key_is_a_one_line_error(tmp_path):
     assert proc.returncode != 0
     lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if "smooth.cutof_hz" in ln]
     assert lines and "unknown key" in lines[0]
+
+
+def test_tables_agree_with_a_plain_numpy_recomputation(tiny_run):
+    """One chunk's table figures recomputed from the artifacts with numpy alone (not with
+    physmotion.metrics), and the dataset table's frame-weighted means from the chunk rows."""
+    tmp, _ = tiny_run
+    res = tmp / "results/tiny"
+    chunk = res / "s02/02_01/c00"
+    gt = Artifact(chunk / "ingest.h5").read("joints")
+    rows = pd.read_csv(chunk / "metrics.tsv", sep="\t").set_index("stage")
+    ev = [0, 1, 2, 4, 5, 7, 8, 12, 15, 16, 17, 18, 19, 20, 21]  # SPEC's 15 evaluation joints
+    feet = [7, 8, 10, 11]
+    for stage in ("smooth", "kinfit", "physfit"):
+        pred = Artifact(chunk / f"{stage}.h5").read("joints").astype(np.float64)
+        g = gt.astype(np.float64)
+        rel_p, rel_g = pred[:, ev] - pred[:, :1], g[:, ev] - g[:, :1]
+        mpjpe = np.sqrt(((rel_p - rel_g) ** 2).sum(-1)).mean() * 1000
+        root = np.sqrt(((pred[:, 0] - g[:, 0]) ** 2).sum(-1)).mean() * 1000
+        speed_p = np.sqrt((np.diff(pred[:, ev], axis=0) ** 2).sum(-1))
+        speed_g = np.sqrt((np.diff(g[:, ev], axis=0) ** 2).sum(-1))
+        e_smooth = np.abs(speed_p - speed_g).mean() * 1000
+        foot_z = np.abs(pred[:, feet, 2] - g[:, feet, 2]).mean() * 1000
+        row = rows.loc[stage]
+        for name, value in (
+            ("mpjpe_mm", mpjpe),
+            ("root_err_mm", root),
+            ("e_smooth_mm", e_smooth),
+            ("foot_z_err_mm", foot_z),
+        ):
+            assert row[name] == pytest.approx(value, abs=2e-3), (stage, name)
+    # The dataset table: frame-weighted means of the chunk rows, per split.
+    by_chunk = pd.read_csv(res / "tables/estimation_by_chunk.tsv", sep="\t")
+    table = pd.read_csv(res / "tables/estimation.tsv", sep="\t")
+    sub = by_chunk[(by_chunk["split"] == "val") & (by_chunk["stage"] == "physfit")]
+    expected = np.average(sub["root_err_mm"], weights=sub["frames"])
+    got = table[(table["split"] == "val") & (table["action"] == "all")]
+    got = got[got["stage"] == "physfit"]["root_err_mm"].item()
+    assert got == pytest.approx(expected, rel=1e-6)
