@@ -135,6 +135,7 @@ evaluate:                     # metrics (docs/metrics.md)
   contact_speed_mps: 0.2      # ... and slower than 0.2 m/s (foot skate, swing load, CoP)
   best_forces_max_height_m: 0.1  # stages without forces: only points this low may push (residual with the best forces)
   friction_mu: 1.0            # friction coefficient of the best forces' pyramid and of the friction check (SPEC mu)
+  allow_missing_stages: false # a chunk without a stage's row stops the tables (naming it); true: listed as missing
 
 render:                       # an H.264 MP4 per chunk (docs/report.md "Renders"), in the report
   enabled: true

@@ -255,6 +255,21 @@ def _weighted(group: pd.DataFrame) -> pd.Series:
     return pd.Series(out)
 
 
+CHUNK_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "chunk")
+
+
+def missing_stage_rows(per_chunk: pd.DataFrame, stages: Sequence[str]) -> list[str]:
+    """``"<dataset>/<subject>/<sequence>/<chunk>: <stage>"`` for every chunk of ``per_chunk``
+    that has no row for one of ``stages`` (so a table would average fewer chunks)."""
+    keys = [k for k in CHUNK_KEYS if k in per_chunk]
+    missing = []
+    for key, group in per_chunk.groupby(keys, sort=True):
+        have = set(group["stage"])
+        name = "/".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
+        missing += [f"{name}: {stage}" for stage in stages if stage not in have]
+    return missing
+
+
 def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None) -> pd.DataFrame:
     """Per split x action x stage, plus an ``all`` action per split: frame-weighted means over
     the chunks that have a value (penetration_mm weighted by penetrating point-frames,

@@ -449,3 +449,17 @@ def test_swing_uses_height_only_labels_so_a_rolling_stance_foot_is_not_in_swing(
     forces[:, 4, 2] = 0.1 * weight  # and the swing foot a tenth of it
     assert pl.swing_load_frac_bw(forces, ground, weight) == pytest.approx(0.1)
     assert pl.swing_load_frac_bw(forces, labels, weight) == pytest.approx(1.1)
+
+
+def test_missing_stage_rows_name_the_chunk_and_stage():
+    rows = []
+    for chunk, stages in (("c00", ["gt", "kinfit", "physfit"]), ("c01", ["gt", "kinfit"])):
+        for stage in stages:
+            rows.append(
+                {"dataset": "d", "subject": "s1", "sequence": "q", "chunk": chunk, "stage": stage}
+            )
+    per_chunk = pd.DataFrame(rows)
+    assert evaluation.missing_stage_rows(per_chunk, ["kinfit", "physfit"]) == [
+        "d/s1/q/c01: physfit"
+    ]
+    assert evaluation.missing_stage_rows(per_chunk, ["kinfit"]) == []

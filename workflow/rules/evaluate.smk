@@ -37,7 +37,12 @@ rule estimation_tables:
     benchmark:
         R + "/benchmarks/{dataset}/estimation_tables.tsv"
     params:
-        options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"], "evaluate": config["evaluate"]},
+        options=lambda wc: {
+            "dataset": wc.dataset,
+            "fps": config["fps"],
+            "evaluate": config["evaluate"],
+            "stages": EVALUATED_STAGES,
+        },
     threads: 1
     script:
         "../../scripts/estimation_tables.py"

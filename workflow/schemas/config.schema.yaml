@@ -223,6 +223,7 @@ properties:
       contact_speed_mps: {type: number, exclusiveMinimum: 0, description: "GT contact label: and its GT speed is under this (m/s)"}
       best_forces_max_height_m: {type: number, minimum: 0, default: 0.1, description: "stages without forces: contact points at most this high above the ground may push in the best non-negative forces of the root residual (m)"}
       friction_mu: {type: number, exclusiveMinimum: 0, default: 1.0, description: friction coefficient of the best forces' friction pyramid and of the friction-cone check}
+      allow_missing_stages: {type: boolean, default: false, description: "false: a chunk lacking a stage's metrics row stops the per-dataset tables with a message naming it; true: the tables list it as missing (means over the chunks that have it)"}
 
   render:
     type: object
