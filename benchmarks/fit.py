@@ -373,38 +373,19 @@ def _load_fit_inputs(kw: dict[str, Any]):
     """The stage's inputs, read as make_kinfit_artifact / make_physfit_artifact read them."""
     import torch
 
-    from physmotion.io.artifacts import Artifact
-    from physmotion.kinfit import DTYPE, Detections, InitialMotion
-    from physmotion.pose_prior import PosePrior
-    from physmotion.shape import ShapeSpace
+    from physmotion.kinfit import DTYPE, read_fit_inputs
 
     src_path = kw["smooth_path"] if "smooth_path" in kw else kw["start_path"]
-    src, kp = Artifact(src_path), Artifact(kw["keypoints_path"])
-    init = InitialMotion.from_arrays(
-        src.read("root_pos"),
-        src.read("local_quat"),
-        src.read("bone_lengths"),
-        yaw_delta=src.read("root/yaw_delta"),
-        xy_quat=src.read("root/xy_quat"),
-        root_quat=src.read("root_quat"),
+    inp = read_fit_inputs(
+        src_path, kw["keypoints_path"], kw["shape_space_path"], kw["pose_prior_path"], "fit"
     )
-    det = Detections.from_arrays(
-        keypoints2d=kp.read("keypoints2d"),
-        keypoints3d=kp.read("keypoints3d"),
-        confidence=kp.read("confidence"),
-        K=src.read("camera/K"),
-        R=src.read("camera/R"),
-        t=src.read("camera/t").reshape(3),
-    )
-    space = ShapeSpace.load(kw["shape_space_path"])
-    prior = PosePrior.load(kw["pose_prior_path"])
     extra = {}
     if "start_path" in kw:
         extra = {
-            "beta0": torch.as_tensor(src.read("shape/beta"), dtype=DTYPE),
-            "scale0": float(src.read("scale")),
+            "beta0": torch.as_tensor(inp.source.read("shape/beta"), dtype=DTYPE),
+            "scale0": float(inp.source.read("scale")),
         }
-    return init, det, space, prior, float(src.fps), extra
+    return inp.motion, inp.det, inp.shape_space, inp.pose_prior, inp.fps, extra
 
 
 Row = tuple[str, float, float | None, float, float | None]
@@ -429,38 +410,29 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
     from physmotion.body import body_params, contact_points_world
     from physmotion.dynamics import root_residual
     from physmotion.finite_differences import finite_differences
-    from physmotion.kinfit import KinematicModel, KinfitLoss, prepare_fit
+    from physmotion.kinfit import prepare_fit
     from physmotion.kinfit import resolve_config as kin_resolve
     from physmotion.losses import smoothness_terms
-    from physmotion.physfit import (
-        ContactForces,
-        PhysfitLoss,
-        PhysicsModel,
-        initial_scaled_forces,
-    )
-    from physmotion.physfit import resolve_config as phys_resolve
+    from physmotion.physfit import prepare_physics
 
     init, det, space, prior, fps, extra = _load_fit_inputs(kw)
-    kin_cfg = kin_resolve(kw.get("kinfit_config"))
-    cfg = phys_resolve(kw.get("physfit_config"))
+    log = logging.getLogger("physmotion.benchmark")
     if stage == "physfit":
-        kin_cfg["weights"] = {**kin_cfg["weights"], **cfg["kinematic_weights"]}
-        kin_model = KinematicModel(
-            init, space, extra["beta0"], extra["scale0"], int(kin_cfg["knot_every"])
-        )
-        kin_loss = KinfitLoss(
+        prob = prepare_physics(
+            init,
             det,
-            kin_cfg["weights"],
-            fps,
             space,
             prior,
-            float(kin_cfg["min_confidence"]),
-            float(kin_cfg["sigma_px"]),
-            str(kin_cfg["gmm_approximation"]),
-            extra["beta0"].clone(),
+            fps,
+            kw.get("physfit_config"),
+            kw.get("kinfit_config"),
+            **extra,
+            log=log,
+            desc="breakdown",
         )
+        kin_model, kin_loss = prob.model.kin, prob.loss.kin_loss
     else:
-        log = logging.getLogger("physmotion.benchmark")
+        kin_cfg = kin_resolve(kw.get("kinfit_config"))
         setup = prepare_fit(init, det, space, prior, fps, kin_cfg, log, "breakdown")
         kin_model, kin_loss = setup.model, setup.loss
     kin_params = list(kin_model.parameters())
@@ -522,28 +494,8 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
         measure("  + terms thetaacc + pacc", smoothness, kin_params, base)
         return rows, _op_table(lambda: kin_loss(kin_model)[0], kin_params, top)
 
-    with torch.no_grad():
-        m0 = kin_model()
-        body0 = body_params(m0.bone_lengths)
-        points0 = contact_points_world(m0.joints, m0.global_quat, body0)
-        floor = {"floor": float(cfg["force_init_floor"])} if "force_init_floor" in cfg else {}
-        init_scaled = initial_scaled_forces(
-            points0, float(cfg["force_init_height_m"]), float(cfg["force_init_band_m"]), **floor
-        )
-    forces = ContactForces(
-        init_scaled, int(cfg["force_knot_every"]), float(cfg["force_param_scale"])
-    )
-    model = PhysicsModel(kin_model, forces)
-    loss = PhysfitLoss(
-        kin_loss,
-        cfg["weights"],
-        fps,
-        float(cfg["k1"]),
-        float(cfg["k2"]),
-        float(cfg["mu"]),
-        float(cfg["k_margin_m"]),
-        str(cfg["fd_scheme"]),
-    )
+    model, loss = prob.model, prob.loss
+    forces = model.forces
     all_params, force_params = list(model.parameters()), list(forces.parameters())
     measure("evaluation, joint fit (as run)", lambda: loss(model)[0], all_params)
     if threads > 1:
@@ -555,46 +507,13 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
     # fit_physics does; "cached" computes everything that depends on the motion alone once.
     for p in kin_params:
         p.requires_grad_(False)
-    measure("evaluation, force warm-up (as run)", lambda: loss(model)[0], force_params)
-    with torch.no_grad():
-        st = loss.state(model)
-        fd = finite_differences(
-            st.motion.root_pos,
-            st.motion.root_quat,
-            st.motion.local_quat,
-            fps,
-            scheme=str(cfg["fd_scheme"]),  # type: ignore[arg-type]
-        )
-        kin_terms = kin_loss.terms(st.motion, kin_model.scale, kin_model.beta)
-        held = sum(kin_loss.weights[f"w_{k}"] * v for k, v in kin_terms.items())
-        held = held + cfg["weights"]["w_pen"] * pl.penetration_loss(st.points, loss.k_margin_m)
-    unit = pl.force_unit(st.body.mass.sum())
-    w = cfg["weights"]
-
-    def warmup_cached():
-        scaled = forces()
-        c = pl.contact_variable(scaled, loss.k1, loss.k2)
-        res = root_residual(
-            fd.root_pos,
-            fd.root_quat,
-            fd.local_quat,
-            fd.v,
-            fd.a,
-            (scaled * unit)[1:-1],
-            st.body,
-            validate=False,
-        ).per_kg
-        ct = pl.contact_terms(st.points, c, fps)
-        return (
-            held
-            + w["w_dynamics"] * pl.dynamics_loss(res)
-            + w["w_e"] * ct["e"]
-            + w["w_edot"] * ct["edot"]
-            + w["w_mu"] * pl.friction_loss(scaled, loss.mu)
-            + w["w_cap"] * pl.force_cap_loss(scaled)
-        )
-
-    measure("evaluation, force warm-up, motion cached", warmup_cached, force_params)
+    measure("evaluation, force warm-up, uncached", lambda: loss(model)[0], force_params)
+    warmup_cached = loss.held_motion(model)
+    measure(
+        "evaluation, force warm-up, motion cached (as run)",
+        lambda: warmup_cached()[0],
+        force_params,
+    )
     for p in kin_params:
         p.requires_grad_(True)
 

@@ -60,7 +60,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -285,6 +285,29 @@ class InitialMotion:
             local_quat=quat_make_continuous(local, dim=0),
             bone_lengths=torch.as_tensor(np.asarray(bone_lengths), dtype=DTYPE),
         )
+
+
+def check_fit_inputs(
+    init: InitialMotion, det: Detections, min_confidence: float, desc: str, min_frames: int
+) -> tuple[int, int]:
+    """The counted keypoints (2D, 3D) of a chunk a fit can use.
+
+    Raises:
+        InputError: detection and motion frame counts differ, fewer than ``min_frames``
+            frames, or no keypoint counts.
+    """
+    n = init.n_frames
+    if det.n_frames != n:
+        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
+    if n < min_frames:
+        raise InputError(f"{desc}: need at least {min_frames} frames, got {n}")
+    n2d, n3d = count_keypoints(det, min_confidence)
+    if n2d == 0 and n3d == 0:
+        raise InputError(
+            f"{desc}: no keypoint has confidence >= {min_confidence} and finite coordinates; "
+            "nothing to fit (lower kinfit.min_confidence or check the detections)"
+        )
+    return n2d, n3d
 
 
 def count_keypoints(det: Detections, min_confidence: float) -> tuple[int, int]:
@@ -907,18 +930,7 @@ def fit_kinematics(
     """
     log = log or _LOG
     cfg = resolve_config(config)
-    n = init.n_frames
-    if det.n_frames != n:
-        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
-    if n < 2:
-        raise InputError(f"{desc}: need at least 2 frames, got {n}")
-    min_conf = float(cfg["min_confidence"])
-    n2d, n3d = count_keypoints(det, min_conf)
-    if n2d == 0 and n3d == 0:
-        raise InputError(
-            f"{desc}: no keypoint has confidence >= {min_conf} and finite coordinates; "
-            "nothing to fit (lower kinfit.min_confidence or check the detections)"
-        )
+    check_fit_inputs(init, det, float(cfg["min_confidence"]), desc, min_frames=2)
     setup = prepare_fit(init, det, shape_space, pose_prior, fps, cfg, log, desc)
     model, loss = setup.model, setup.loss
     result = run_lbfgs(
@@ -977,6 +989,109 @@ def fit_kinematics(
 # The stage
 # ---------------------------------------------------------------------------------------------
 
+
+@dataclass
+class FitInputs:
+    """What a fit stage reads: its start motion's artifact, the detections, the priors."""
+
+    source: Artifact
+    fps: float
+    motion: InitialMotion
+    det: Detections
+    camera_source: Artifact
+    shape_space: ShapeSpace
+    pose_prior: PosePrior | None
+    desc: str
+
+
+def read_fit_inputs(
+    motion_path: str | os.PathLike,
+    keypoints_path: str | os.PathLike,
+    shape_space_path: str | os.PathLike,
+    pose_prior_path: str | os.PathLike | None,
+    stage: str,
+    fps: float | None = None,
+    log: logging.Logger | None = None,
+) -> FitInputs:
+    """A fit's inputs: the motion (smooth.h5 or kinfit.h5, with ``root/yaw_delta`` and
+    ``root/xy_quat`` where present), the detections with the camera (the motion artifact's,
+    else the keypoints'), the shape space and pose prior; ``desc`` names the chunk.
+
+    Raises:
+        InputError: the two artifacts' frame rates differ.
+    """
+    src = Artifact(motion_path)
+    kp = Artifact(keypoints_path)
+    in_fps = artifact_fps(src, fps, log or _LOG)
+    if abs(kp.fps - in_fps) > 1e-9:
+        raise InputError(f"{keypoints_path}: fps {kp.fps} differs from {motion_path}'s {in_fps}")
+    motion = InitialMotion.from_arrays(
+        src.read("root_pos"),
+        src.read("local_quat"),
+        src.read("bone_lengths"),
+        yaw_delta=src.read("root/yaw_delta") if "root/yaw_delta" in src else None,
+        xy_quat=src.read("root/xy_quat") if "root/xy_quat" in src else None,
+        root_quat=src.read("root_quat"),
+    )
+    camera_src = src if all(k in src for k in CAMERA_KEYS[:3]) else kp
+    det = Detections.from_arrays(
+        keypoints2d=kp.read("keypoints2d"),
+        keypoints3d=kp.read("keypoints3d"),
+        confidence=kp.read("confidence"),
+        K=camera_src.read("camera/K"),
+        R=camera_src.read("camera/R"),
+        t=camera_src.read("camera/t").reshape(3),
+    )
+    chunk = "/".join(str(src.attrs[k]) for k in ("subject", "sequence", "chunk") if k in src.attrs)
+    return FitInputs(
+        source=src,
+        fps=in_fps,
+        motion=motion,
+        det=det,
+        camera_source=camera_src,
+        shape_space=ShapeSpace.load(shape_space_path),
+        pose_prior=PosePrior.load(pose_prior_path) if pose_prior_path is not None else None,
+        desc=f"{stage} {chunk}".strip(),
+    )
+
+
+FITTED_FLOAT64: tuple[str, ...] = ("root/yaw_delta", "shape/beta", "scale")
+"""The datasets of :func:`fitted_motion_datasets` kept in float64."""
+
+
+def fitted_motion_datasets(
+    motion: Mapping[str, np.ndarray], beta: np.ndarray, scale: float
+) -> dict[str, tuple[np.ndarray, str]]:
+    """A fit's motion datasets: those of every motion stage, ``root/yaw_delta`` and
+    ``root/xy_quat`` (as the smooth stage, so a later fit can start from it), ``shape/beta``
+    and ``scale``."""
+    yaw = motion["yaw"]
+    return {
+        **motion_datasets(motion),
+        "root/yaw_delta": (np.concatenate([yaw[:1], np.diff(yaw)]), "rad"),
+        "root/xy_quat": (motion["xy_quat"], "1"),
+        "shape/beta": (beta, "1: shape-space coefficients (beta[0] log size)"),
+        "scale": (np.asarray(scale), "1: detector 3D scale s"),
+    }
+
+
+def loss_datasets(
+    history: Mapping[str, Sequence[float]], term_units: Mapping[str, str]
+) -> dict[str, tuple[np.ndarray, str]]:
+    """``loss/<term>`` and ``loss/total`` (float64) from an :class:`OptimResult` history,
+    each with its unit: ``w_<term> x (<the unweighted term's unit>)``."""
+    out = {}
+    for name, values in history.items():
+        if name == "total":
+            unit = "weighted loss"
+        elif name == "gmm":
+            unit = "w_gmm x (nats: -log p_GMM, mean over frames)"
+        else:
+            unit = f"w_{name} x ({term_units.get(name, '')})"
+        out[f"loss/{name}"] = (np.asarray(values, dtype=np.float64), unit)
+    return out
+
+
 _SPLINE_UNITS = {
     "root_pos": ("m", "m/frame"),
     "yaw": ("rad", "rad/frame"),
@@ -1008,42 +1123,14 @@ def make_kinfit_artifact(
     """
     log = log or _LOG
     cfg = resolve_config(kinfit_config)
-    sm = Artifact(smooth_path)
-    kp = Artifact(keypoints_path)
-    in_fps = artifact_fps(sm, fps, log)
-    if abs(kp.fps - in_fps) > 1e-9:
-        raise InputError(f"{keypoints_path}: fps {kp.fps} differs from {smooth_path}'s {in_fps}")
-    init = InitialMotion.from_arrays(
-        sm.read("root_pos"),
-        sm.read("local_quat"),
-        sm.read("bone_lengths"),
-        yaw_delta=sm.read("root/yaw_delta") if "root/yaw_delta" in sm else None,
-        xy_quat=sm.read("root/xy_quat") if "root/xy_quat" in sm else None,
-        root_quat=sm.read("root_quat"),
+    inp = read_fit_inputs(
+        smooth_path, keypoints_path, shape_space_path, pose_prior_path, "kinfit", fps, log
     )
-    camera_src = sm if all(k in sm for k in CAMERA_KEYS[:3]) else kp
-    det = Detections.from_arrays(
-        keypoints2d=kp.read("keypoints2d"),
-        keypoints3d=kp.read("keypoints3d"),
-        confidence=kp.read("confidence"),
-        K=camera_src.read("camera/K"),
-        R=camera_src.read("camera/R"),
-        t=camera_src.read("camera/t").reshape(3),
+    res = fit_kinematics(
+        inp.motion, inp.det, inp.shape_space, inp.pose_prior, inp.fps, cfg, log, inp.desc
     )
-    shape_space = ShapeSpace.load(shape_space_path)
-    prior = PosePrior.load(pose_prior_path) if pose_prior_path is not None else None
-    desc = "kinfit " + "/".join(
-        str(sm.attrs[k]) for k in ("subject", "sequence", "chunk") if k in sm.attrs
-    )
-    res = fit_kinematics(init, det, shape_space, prior, in_fps, cfg, log=log, desc=desc.strip())
-    mot = res.motion
-    yaw = mot["yaw"]
-    datasets: dict[str, tuple[np.ndarray, str]] = {
-        **motion_datasets(mot),
-        "root/yaw_delta": (np.concatenate([yaw[:1], np.diff(yaw)]), "rad"),
-        "root/xy_quat": (mot["xy_quat"], "1"),
-        "shape/beta": (res.beta, "1: shape-space coefficients (beta[0] log size)"),
-        "scale": (np.asarray(res.scale), "1: detector 3D scale s"),
+    datasets = {
+        **fitted_motion_datasets(res.motion, res.beta, res.scale),
         "spline/knots": (res.knots, "frame"),
         "spline/base_root_pos": (res.base_root_pos, "m"),
     }
@@ -1051,22 +1138,18 @@ def make_kinfit_artifact(
         vu, tu = _SPLINE_UNITS[name]
         datasets[f"spline/{name}/knot_values"] = (values, vu)
         datasets[f"spline/{name}/tangents"] = (tangents, tu)
-    for name, values in res.optim.history.items():
-        unit = "weighted loss" if name == "total" else f"w_{name} x ({TERM_UNITS.get(name, '')})"
-        if name == "gmm":
-            unit = "w_gmm x (nats: -log p_GMM, mean over frames)"
-        datasets[f"loss/{name}"] = (np.asarray(values, dtype=np.float64), unit)
-    datasets.update(camera_datasets(sm if camera_src is sm else kp))
+    datasets.update(loss_datasets(res.optim.history, TERM_UNITS))
+    datasets.update(camera_datasets(inp.camera_source))
     spline_keys = [k for k in datasets if k.startswith("spline/") and k != "spline/knots"]
     write_artifact(
         out_path,
         stage="kinfit",
-        fps=in_fps,
+        fps=inp.fps,
         datasets=datasets,
         config=cfg,
         inputs=[str(p) for p in (smooth_path, keypoints_path, shape_space_path, pose_prior_path)],
         attrs={
-            **sequence_attrs(sm, metadata),
+            **sequence_attrs(inp.source, metadata),
             "iterations": res.optim.iterations,
             "evaluations": res.optim.evaluations,
             "best_iteration": res.optim.best_iteration,
@@ -1077,9 +1160,7 @@ def make_kinfit_artifact(
             "scale_init": res.info["scale_init"],
         },
         float64=[
-            "root/yaw_delta",
-            "shape/beta",
-            "scale",
+            *FITTED_FLOAT64,
             *spline_keys,
             *(f"loss/{n}" for n in res.optim.history),
         ],

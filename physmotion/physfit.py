@@ -50,17 +50,10 @@ from physmotion.body import BodyParams, body_params, contact_points_world
 from physmotion.dynamics import GRAVITY, root_residual, tune_malloc
 from physmotion.errors import InputError, check_values, reject_unknown_keys
 from physmotion.finite_differences import MotionDerivatives, finite_differences, log_increments
-from physmotion.io.artifacts import (
-    CAMERA_KEYS,
-    Artifact,
-    artifact_fps,
-    camera_datasets,
-    motion_datasets,
-    sequence_attrs,
-    write_artifact,
-)
+from physmotion.io.artifacts import camera_datasets, sequence_attrs, write_artifact
 from physmotion.kinfit import (
     DTYPE,
+    FITTED_FLOAT64,
     KINFIT_WEIGHT_KEYS,
     Detections,
     InitialMotion,
@@ -68,17 +61,21 @@ from physmotion.kinfit import (
     KinfitLoss,
     Motion,
     OptimResult,
+    check_fit_inputs,
     count_keypoints,
     detection_bone_lengths,
+    fitted_motion_datasets,
     initial_beta,
+    loss_datasets,
     motion_arrays,
     prepare_fit,
+    read_fit_inputs,
     run_lbfgs,
 )
 from physmotion.kinfit import TERMS as KINFIT_TERMS
 from physmotion.kinfit import resolve_config as resolve_kinfit_config
-from physmotion.losses import DEFAULT_WEIGHTS, weighted_sum
 from physmotion.losses import TERM_UNITS as KIN_TERM_UNITS
+from physmotion.losses import weighted_sum
 from physmotion.pose_prior import PosePrior
 from physmotion.rotations import Tensor
 from physmotion.shape import ShapeSpace
@@ -90,12 +87,6 @@ TERMS: tuple[str, ...] = KINFIT_TERMS + pl.PHYSICS_TERMS
 """Every loss term of the physics fit, in the order they are reported."""
 
 PHYSFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in pl.PHYSICS_TERMS)
-
-TABLE6_PHYSICS_WEIGHTS: dict[str, float] = {
-    **{k: DEFAULT_WEIGHTS[k] for k in PHYSFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS},
-    "w_cap": 1.0,
-}
-"""Table 6's physics weights and a force-cap weight (not in Table 6) of the same size."""
 
 DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
     "w_dynamics": 0.5,
@@ -432,7 +423,19 @@ def _prior_center(
     return initial_beta(shape_space, lengths, float(kin_cfg["beta_init_max_std"]))
 
 
-def fit_physics(
+@dataclass
+class PhysicsProblem:
+    """The physics fit at its starting point (:func:`prepare_physics`)."""
+
+    model: PhysicsModel
+    loss: PhysfitLoss
+    config: dict[str, Any]  # the resolved physfit section
+    body0: BodyParams  # the starting body
+    initial_scaled: Tensor  # (T, 8, 3) initial scaled forces
+    info: dict[str, Any]
+
+
+def prepare_physics(
     start: InitialMotion,
     det: Detections,
     shape_space: ShapeSpace,
@@ -445,44 +448,28 @@ def fit_physics(
     scale0: float | None = None,
     log: logging.Logger | None = None,
     desc: str = "physfit",
-) -> PhysfitResult:
-    """Fit one chunk (module docstring).
-
-    Args:
-        start: the motion to start from: the kinematic fit's result (``init: kinfit``, with
-            ``beta0`` and ``scale0`` its shape and scale), or the smoothed motion
-            (``init: smooth``: the kinematic fit's initial body and base are built from it).
-        config: the ``physfit`` section (:data:`DEFAULT_CONFIG`). kinfit_config: the
-            ``kinfit`` section (the kinematic loss's options and weights).
+) -> PhysicsProblem:
+    """The model (motion + contact forces at their initial values) and ``L`` of one chunk,
+    as :func:`fit_physics` starts from them (arguments as there).
 
     Raises:
-        InputError: mismatched frames, fewer than 3 frames, no counted keypoint, a non-finite
-            initial loss or result.
+        InputError: mismatched frames, fewer than 3 frames, no counted keypoint.
     """
     log = log or _LOG
     cfg = resolve_config(config)
     kin_cfg = resolve_kinfit_config(kinfit_config)
     kin_cfg["weights"] = {**kin_cfg["weights"], **cfg["kinematic_weights"]}
-    n = start.n_frames
-    if det.n_frames != n:
-        raise InputError(f"{desc}: {det.n_frames} detection frames for a {n}-frame motion")
-    if n < 3:
-        raise InputError(f"{desc}: the dynamics need at least 3 frames, got {n}")
     min_conf = float(kin_cfg["min_confidence"])
-    n2d, n3d = count_keypoints(det, min_conf)
-    if n2d == 0 and n3d == 0:
-        raise InputError(
-            f"{desc}: no keypoint has confidence >= {min_conf} and finite coordinates; "
-            "nothing to fit (lower kinfit.min_confidence or check the detections)"
-        )
-    knot_every = int(kin_cfg["knot_every"])
+    n2d, n3d = check_fit_inputs(start, det, min_conf, desc, min_frames=3)
     if cfg["init"] == "smooth":
         setup = prepare_fit(start, det, shape_space, pose_prior, fps, kin_cfg, log, desc)
         kin_model, kin_loss, info = setup.model, setup.loss, dict(setup.info)
     else:
         if beta0 is None or scale0 is None:
             raise ValueError("physfit: init 'kinfit' needs beta0 and scale0 of the kinematic fit")
-        kin_model = KinematicModel(start, shape_space, beta0, float(scale0), knot_every)
+        kin_model = KinematicModel(
+            start, shape_space, beta0, float(scale0), int(kin_cfg["knot_every"])
+        )
         kin_loss = KinfitLoss(
             det,
             kin_cfg["weights"],
@@ -519,8 +506,55 @@ def fit_physics(
         float(cfg["k_margin_m"]),
         str(cfg["fd_scheme"]),
     )
+    info.update(counted_keypoints_2d=n2d, counted_keypoints_3d=n3d)
+    return PhysicsProblem(model, loss, cfg, body0, init_scaled, info)
+
+
+def fit_physics(
+    start: InitialMotion,
+    det: Detections,
+    shape_space: ShapeSpace,
+    pose_prior: PosePrior | None,
+    fps: float,
+    config: Mapping[str, Any] | None = None,
+    kinfit_config: Mapping[str, Any] | None = None,
+    *,
+    beta0: Tensor | None = None,
+    scale0: float | None = None,
+    log: logging.Logger | None = None,
+    desc: str = "physfit",
+) -> PhysfitResult:
+    """Fit one chunk (module docstring).
+
+    Args:
+        start: the motion to start from: the kinematic fit's result (``init: kinfit``, with
+            ``beta0`` and ``scale0`` its shape and scale), or the smoothed motion
+            (``init: smooth``: the kinematic fit's initial body and base are built from it).
+        config: the ``physfit`` section (:data:`DEFAULT_CONFIG`). kinfit_config: the
+            ``kinfit`` section (the kinematic loss's options and weights).
+
+    Raises:
+        InputError: mismatched frames, fewer than 3 frames, no counted keypoint, a non-finite
+            initial loss or result.
+    """
+    log = log or _LOG
+    prob = prepare_physics(
+        start,
+        det,
+        shape_space,
+        pose_prior,
+        fps,
+        config,
+        kinfit_config,
+        beta0=beta0,
+        scale0=scale0,
+        log=log,
+        desc=desc,
+    )
+    cfg, model, kin_model, loss = prob.config, prob.model, prob.model.kin, prob.loss
+    n = start.n_frames
     with torch.no_grad():
-        initial_forces = (model.forces() * pl.force_unit(body0.mass.sum())).numpy()
+        initial_forces = (model.forces() * pl.force_unit(prob.body0.mass.sum())).numpy()
     log.info(
         "%s: %d frames, %d parameters, start %s; body %.1f kg; %.0f%% of frames with initial "
         "support",
@@ -528,9 +562,19 @@ def fit_physics(
         n,
         sum(p.numel() for p in model.parameters()),
         cfg["init"],
-        float(body0.mass.sum()),
-        100.0 * float((init_scaled[..., 2].sum(-1) > pl.N_CONTACTS / 2).double().mean()),
+        float(prob.body0.mass.sum()),
+        100.0 * float((prob.initial_scaled[..., 2].sum(-1) > pl.N_CONTACTS / 2).double().mean()),
     )
+    lbfgs_options = {
+        "history_size": int(cfg["history_size"]),
+        "lr": float(cfg["lr"]),
+        "tolerance_grad": float(cfg["tolerance_grad"]),
+        "tolerance_change": float(cfg["tolerance_change"]),
+        "progress": bool(cfg["progress"]),
+        "log": log,
+        "log_every": int(cfg["log_every"]),
+        "term_names": TERMS,
+    }
     warmup = None
     if int(cfg["force_warmup_iterations"]) > 0:
         # The forces alone first, the motion held: the dynamics residual is far more sensitive
@@ -543,31 +587,13 @@ def fit_physics(
             model,
             loss.held_motion(model),
             int(cfg["force_warmup_iterations"]),
-            history_size=int(cfg["history_size"]),
-            lr=float(cfg["lr"]),
-            tolerance_grad=float(cfg["tolerance_grad"]),
-            tolerance_change=float(cfg["tolerance_change"]),
-            progress=bool(cfg["progress"]),
             desc=desc + " forces",
-            log=log,
-            log_every=int(cfg["log_every"]),
-            term_names=TERMS,
+            **lbfgs_options,
         )
         for p in kin_model.parameters():
             p.requires_grad_(True)
     result = run_lbfgs(
-        model,
-        lambda: loss(model),
-        int(cfg["iterations"]),
-        history_size=int(cfg["history_size"]),
-        lr=float(cfg["lr"]),
-        tolerance_grad=float(cfg["tolerance_grad"]),
-        tolerance_change=float(cfg["tolerance_change"]),
-        progress=bool(cfg["progress"]),
-        desc=desc,
-        log=log,
-        log_every=int(cfg["log_every"]),
-        term_names=TERMS,
+        model, lambda: loss(model), int(cfg["iterations"]), desc=desc, **lbfgs_options
     )
     with torch.no_grad():
         st = loss.state(model)
@@ -620,9 +646,7 @@ def fit_physics(
         knots=spline.knots.numpy().astype(np.int64),
         optim=result,
         info={
-            **info,
-            "counted_keypoints_2d": n2d,
-            "counted_keypoints_3d": n3d,
+            **prob.info,
             "warmup_iterations": warmup.iterations if warmup else 0,
             "warmup_evaluations": warmup.evaluations if warmup else 0,
         },
@@ -632,15 +656,6 @@ def fit_physics(
 # ---------------------------------------------------------------------------------------------
 # The stage
 # ---------------------------------------------------------------------------------------------
-
-
-def _loss_unit(name: str) -> str:
-    if name == "total":
-        return "weighted loss"
-    if name == "gmm":
-        return "w_gmm x (nats: -log p_GMM, mean over frames)"
-    units = {**KIN_TERM_UNITS, **pl.TERM_UNITS}
-    return f"w_{name} x ({units.get(name, '')})"
 
 
 def make_physfit_artifact(
@@ -670,64 +685,35 @@ def make_physfit_artifact(
     cfg = resolve_config(physfit_config)
     kin_cfg = resolve_kinfit_config(kinfit_config)
     tune_malloc()
-    src = Artifact(start_path)
-    kp = Artifact(keypoints_path)
-    in_fps = artifact_fps(src, fps, log)
-    if abs(kp.fps - in_fps) > 1e-9:
-        raise InputError(f"{keypoints_path}: fps {kp.fps} differs from {start_path}'s {in_fps}")
+    inp = read_fit_inputs(
+        start_path, keypoints_path, shape_space_path, pose_prior_path, "physfit", fps, log
+    )
+    src = inp.source
     expected = "kinfit" if cfg["init"] == "kinfit" else "smooth"
     if src.attrs.get("stage") != expected:
         raise InputError(
             f"{start_path}: stage {src.attrs.get('stage')!r}, but physfit.init is "
             f"{cfg['init']!r} (needs a {expected}.h5)"
         )
-    start = InitialMotion.from_arrays(
-        src.read("root_pos"),
-        src.read("local_quat"),
-        src.read("bone_lengths"),
-        yaw_delta=src.read("root/yaw_delta") if "root/yaw_delta" in src else None,
-        xy_quat=src.read("root/xy_quat") if "root/xy_quat" in src else None,
-        root_quat=src.read("root_quat"),
-    )
-    camera_src = src if all(k in src for k in CAMERA_KEYS[:3]) else kp
-    det = Detections.from_arrays(
-        keypoints2d=kp.read("keypoints2d"),
-        keypoints3d=kp.read("keypoints3d"),
-        confidence=kp.read("confidence"),
-        K=camera_src.read("camera/K"),
-        R=camera_src.read("camera/R"),
-        t=camera_src.read("camera/t").reshape(3),
-    )
     beta0 = scale0 = None
     if cfg["init"] == "kinfit":
         beta0 = torch.as_tensor(src.read("shape/beta"), dtype=DTYPE)
         scale0 = float(src.read("scale"))
-    shape_space = ShapeSpace.load(shape_space_path)
-    prior = PosePrior.load(pose_prior_path) if pose_prior_path is not None else None
-    desc = "physfit " + "/".join(
-        str(src.attrs[k]) for k in ("subject", "sequence", "chunk") if k in src.attrs
-    )
     res = fit_physics(
-        start,
-        det,
-        shape_space,
-        prior,
-        in_fps,
+        inp.motion,
+        inp.det,
+        inp.shape_space,
+        inp.pose_prior,
+        inp.fps,
         cfg,
         kin_cfg,
         beta0=beta0,
         scale0=scale0,
         log=log,
-        desc=desc.strip(),
+        desc=inp.desc,
     )
-    mot = res.motion
-    yaw = mot["yaw"]
-    datasets: dict[str, tuple[np.ndarray, str]] = {
-        **motion_datasets(mot),
-        "root/yaw_delta": (np.concatenate([yaw[:1], np.diff(yaw)]), "rad"),
-        "root/xy_quat": (mot["xy_quat"], "1"),
-        "shape/beta": (res.beta, "1: shape-space coefficients (beta[0] log size)"),
-        "scale": (np.asarray(res.scale), "1: detector 3D scale s"),
+    datasets = {
+        **fitted_motion_datasets(res.motion, res.beta, res.scale),
         "contact/forces": (res.forces, "N: world frame, z normal to the ground"),
         "contact/points": (res.points, "m: world frame"),
         "contact/c": (res.contact, "1: contact variable (tanh(k1 |f~| - k2) + 1) / 2"),
@@ -741,13 +727,12 @@ def make_physfit_artifact(
         "spline/forces/knot_values": (res.force_spline[0], "1: raw scaled force (z softplus)"),
         "spline/forces/tangents": (res.force_spline[1], "1/frame"),
     }
-    for name, values in res.optim.history.items():
-        datasets[f"loss/{name}"] = (np.asarray(values, dtype=np.float64), _loss_unit(name))
-    datasets.update(camera_datasets(camera_src))
+    datasets.update(loss_datasets(res.optim.history, {**KIN_TERM_UNITS, **pl.TERM_UNITS}))
+    datasets.update(camera_datasets(inp.camera_source))
     write_artifact(
         out_path,
         stage="physfit",
-        fps=in_fps,
+        fps=inp.fps,
         datasets=datasets,
         config={"physfit": cfg, "kinfit": kin_cfg},
         inputs=[str(p) for p in (start_path, keypoints_path, shape_space_path, pose_prior_path)],
@@ -765,9 +750,7 @@ def make_physfit_artifact(
             "warmup_evaluations": res.info["warmup_evaluations"],
         },
         float64=[
-            "root/yaw_delta",
-            "shape/beta",
-            "scale",
+            *FITTED_FLOAT64,
             "spline/forces/knot_values",
             "spline/forces/tangents",
             *(f"loss/{n}" for n in res.optim.history),
