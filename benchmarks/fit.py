@@ -143,12 +143,7 @@ def _fit_priors(chunk_cfg: dict[str, Any], out_dir: str) -> None:
     from physmotion.dag import build_chunk_table
     from physmotion.ingest import write_ingest_chunk
     from physmotion.pose_prior import make_pose_prior_artifact
-    from physmotion.shape import (
-        DEDUPE_TOL_M,
-        SIZE_PRIOR_STD,
-        fit_shape_space,
-        read_training_skeletons,
-    )
+    from physmotion.shape import make_shape_space_artifact
 
     out = Path(out_dir)
     table = build_chunk_table(chunk_cfg)
@@ -172,20 +167,12 @@ def _fit_priors(chunk_cfg: dict[str, Any], out_dir: str) -> None:
         paths.append(path)
         if row["chunk"] == "c00":
             first_chunks.append(path)
-    ss = chunk_cfg["shape_space"]
-    vectors, names = read_training_skeletons(first_chunks)
-    space = fit_shape_space(
-        vectors,
-        n_components=int(ss["components"]),
-        names=names,
-        size_prior_std=float(ss.get("size_prior_std", SIZE_PRIOR_STD)),
-        dedupe_tol=float(ss.get("dedupe_tol_m", DEDUPE_TOL_M)),
-    )
-    space.save(
+    make_shape_space_artifact(
+        first_chunks,
         out / "shape_space.h5",
-        config={**ss, "fitted_on": ["cmu"]},
-        inputs=[str(p) for p in first_chunks],
-        fps=float(chunk_cfg["fps"]),
+        chunk_cfg["shape_space"],
+        ["cmu"],
+        float(chunk_cfg["fps"]),
     )
     pp = {k: v for k, v in chunk_cfg["pose_prior"].items() if k != "datasets"}
     make_pose_prior_artifact(paths, out / "pose_prior.h5", pp, fitted_on=["cmu"])

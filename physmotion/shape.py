@@ -263,3 +263,30 @@ def read_training_skeletons(
         vectors.append(art.read("bone_lengths"))
         names.append(f"{art.attrs.get('dataset', '?')}/{art.attrs.get('subject', art.path.stem)}")
     return np.asarray(vectors).reshape(-1, skeleton.NUM_BONES), names
+
+
+def make_shape_space_artifact(
+    ingest_paths: Sequence[str | os.PathLike],
+    out_path: str | os.PathLike,
+    config: Mapping[str, Any],
+    fitted_on: Sequence[str],
+    fps: float,
+) -> ShapeSpace:
+    """The ``shape_space`` stage: the train sequences' ``ingest.h5`` (one chunk each) ->
+    ``shape_space.h5``, with the ``shape_space`` config section's ``components``,
+    ``size_prior_std`` and ``dedupe_tol_m``; ``fitted_on`` names the datasets."""
+    vectors, names = read_training_skeletons(list(ingest_paths))
+    space = fit_shape_space(
+        vectors,
+        n_components=int(config["components"]),
+        names=names,
+        size_prior_std=float(config.get("size_prior_std", SIZE_PRIOR_STD)),
+        dedupe_tol=float(config.get("dedupe_tol_m", DEDUPE_TOL_M)),
+    )
+    space.save(
+        out_path,
+        config={**config, "fitted_on": list(fitted_on)},
+        inputs=[str(p) for p in ingest_paths],
+        fps=float(fps),
+    )
+    return space

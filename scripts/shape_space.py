@@ -9,12 +9,7 @@ the paper's SMPL ``beta``, section 3.3 and supplementary B). ``snakemake.params.
 import logging
 from typing import Any
 
-from physmotion.shape import (
-    DEDUPE_TOL_M,
-    SIZE_PRIOR_STD,
-    fit_shape_space,
-    read_training_skeletons,
-)
+from physmotion.shape import make_shape_space_artifact
 from physmotion.skeleton import JOINT_NAMES
 from physmotion.workflow import run_stage
 
@@ -22,17 +17,12 @@ from physmotion.workflow import run_stage
 def main(snakemake: Any, log: logging.Logger) -> None:
     opts = snakemake.params.options
     cfg = opts["shape_space"]
-    vectors, names = read_training_skeletons(list(snakemake.input))
-    space = fit_shape_space(
-        vectors,
-        n_components=int(cfg["components"]),
-        names=names,
-        size_prior_std=float(cfg.get("size_prior_std", SIZE_PRIOR_STD)),
-        dedupe_tol=float(cfg.get("dedupe_tol_m", DEDUPE_TOL_M)),
+    space = make_shape_space_artifact(
+        list(snakemake.input), snakemake.output[0], cfg, opts["datasets"], float(opts["fps"])
     )
     log.info(
         "%d train sequences of %s -> %d distinct skeletons: %s",
-        len(vectors),
+        len(snakemake.input),
         ", ".join(opts["datasets"]),
         len(space.names),
         "; ".join(space.names),
@@ -53,12 +43,6 @@ def main(snakemake: Any, log: logging.Logger) -> None:
             std,
             ", ".join(f"{JOINT_NAMES[b + 1]}: {row[b]:+.3f}" for b in top),
         )
-    space.save(
-        snakemake.output[0],
-        config={**cfg, "fitted_on": opts["datasets"]},
-        inputs=[str(p) for p in snakemake.input],
-        fps=float(opts["fps"]),
-    )
     log.info("mean body bone lengths sum %.3f m -> %s", space.mean.sum(), snakemake.output[0])
 
 
