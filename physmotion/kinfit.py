@@ -366,6 +366,26 @@ def initial_beta(
     return torch.maximum(torch.minimum(beta, lim), -lim)
 
 
+def initial_body_beta(
+    det: Detections,
+    shape_space: ShapeSpace,
+    cfg: Mapping[str, Any],
+    log: logging.Logger | None = None,
+    desc: str = "kinfit",
+) -> Tensor:
+    """(B,) the kinematic fit's initial ``beta`` (``kinfit.beta_init``): the detections' body
+    (:func:`detection_bone_lengths` -> :func:`initial_beta`), or the mean body when
+    ``beta_init`` is ``zero`` or no 3D bone is confident; also the shape prior's centre when
+    ``beta_prior_center`` is ``detections``. ``cfg``: a resolved ``kinfit`` config."""
+    min_conf = float(cfg["min_confidence"])
+    lengths = None
+    if cfg["beta_init"] == "detections" and count_keypoints(det, min_conf)[1] > 0:
+        lengths = detection_bone_lengths(det, min_conf)
+        if lengths is None:
+            (log or _LOG).warning("%s: no confident 3D bone; starting from the mean body", desc)
+    return initial_beta(shape_space, lengths, float(cfg["beta_init_max_std"]))
+
+
 def rescale_about_camera(root_pos: Tensor, ratio: float, R: Tensor, t: Tensor) -> Tensor:
     """(T, 3) world root positions of the motion scaled by ``ratio`` about the camera centre.
 
@@ -841,12 +861,7 @@ def prepare_fit(
     n2d, n3d = count_keypoints(det, min_conf)
 
     # Initial body and the base motion moved for it.
-    det_lengths = None
-    if cfg["beta_init"] == "detections" and n3d > 0:
-        det_lengths = detection_bone_lengths(det, min_conf)
-        if det_lengths is None:
-            log.warning("%s: no confident 3D bone; starting from the mean body", desc)
-    beta0 = initial_beta(shape_space, det_lengths, float(cfg["beta_init_max_std"]))
+    beta0 = initial_body_beta(det, shape_space, cfg, log, desc)
     bones0 = shape_space.bone_lengths(beta0)
     ratio = float(torch.exp(torch.log(bones0 / init.bone_lengths).mean()))
     root0 = rescale_about_camera(init.root_pos, ratio, det.R, det.t)

@@ -62,10 +62,8 @@ from physmotion.kinfit import (
     Motion,
     OptimResult,
     check_fit_inputs,
-    count_keypoints,
-    detection_bone_lengths,
     fitted_motion_datasets,
-    initial_beta,
+    initial_body_beta,
     loss_datasets,
     motion_arrays,
     prepare_fit,
@@ -410,19 +408,6 @@ class PhysfitResult:
     info: dict[str, Any]
 
 
-def _prior_center(
-    det: Detections, shape_space: ShapeSpace, kin_cfg: Mapping[str, Any]
-) -> Tensor | None:
-    """The shape prior's centre as the kinematic fit chose it (kinfit.prepare_fit)."""
-    if kin_cfg["beta_prior_center"] != "detections":
-        return None
-    min_conf = float(kin_cfg["min_confidence"])
-    lengths = None
-    if kin_cfg["beta_init"] == "detections" and count_keypoints(det, min_conf)[1] > 0:
-        lengths = detection_bone_lengths(det, min_conf)
-    return initial_beta(shape_space, lengths, float(kin_cfg["beta_init_max_std"]))
-
-
 @dataclass
 class PhysicsProblem:
     """The physics fit at its starting point (:func:`prepare_physics`)."""
@@ -479,7 +464,10 @@ def prepare_physics(
             min_conf,
             float(kin_cfg["sigma_px"]),
             str(kin_cfg["gmm_approximation"]),
-            _prior_center(det, shape_space, kin_cfg),
+            # the shape prior's centre as the kinematic fit chose it
+            initial_body_beta(det, shape_space, kin_cfg, log, desc)
+            if kin_cfg["beta_prior_center"] == "detections"
+            else None,
         )
         info = {"scale_init": float(scale0), "beta_init": beta0.numpy().tolist()}
     with torch.no_grad():
