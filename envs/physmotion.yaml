@@ -19,6 +19,7 @@ dependencies:
       - matplotlib==3.11.2
       - imageio-ffmpeg==0.8.2
       - opencv-contrib-python-headless==5.1.0.95
+      - onnx==1.23.2
       - onnxruntime==1.32.0
       - tqdm==4.70.1
       - pyyaml==6.0.3
