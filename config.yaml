@@ -87,6 +87,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   beta_prior_center: detections   # shape prior centred on that body (detections | mean)
   min_confidence: 0.3         # keypoints below this confidence are ignored
   sigma_px: 100.0             # Geman-McClure scale of the 2D term
+  ground_sigma_m: 0.02        # ground prior: a lowest foot point higher than this pulls little
   gmm_approximation: exact
   progress: true              # tqdm bar with the loss on stderr
   log_every: 50
@@ -98,6 +99,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
     w_gmm: 2.5e-3
     w_pacc: 1.0e-3            # Table 6: 0.15 (with SI accelerations it dominates and shrinks the body)
     w_thetaacc: 1.0e-4
+    w_ground: 0.0             # ground prior, not in the paper (off: docs/kinfit.md "Ground prior"; 1000 with it)
 
 ablations: [physfit_no_dynamics]   # extra fits reported beside physfit: physfit_no_dynamics = physfit with w_dynamics 0
 
@@ -128,7 +130,8 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
     w_pen: 1000.0             # Table 6: 100
     w_mu: 1.0
     w_cap: 0.1                # not in Table 6
-  kinematic_weights: {}       # overrides of kinfit.weights for this stage (e.g. {w_pacc: 0.15})
+  kinematic_weights:          # overrides of kinfit.weights for this stage
+    w_ground: 0.0             # the contact and penetration terms hold the feet to the floor instead
 
 evaluate:                     # metrics (docs/metrics.md)
   contact_height_m: 0.03      # GT contact label: contact point under 3 cm above the ground ...

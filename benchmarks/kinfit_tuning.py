@@ -126,7 +126,7 @@ def main() -> None:
         sys.exit("no chunk selected")
     with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(a.jobs) as pool:
         rows = list(pool.map(_one, [(str(d), cfg, tmp, a.loso) for d in dirs]))
-    metrics = ("mpjpe_mm", "root_err_mm", "e_smooth_mm")
+    metrics = ("mpjpe_mm", "root_err_mm", "e_smooth_mm", "foot_z_err_mm")
     print(f"config {json.dumps(cfg)}" + (" (leave-one-subject-out pose prior)" if a.loso else ""))
     print(f"{'chunk':24s} {'frames':>6s} " + " ".join(f"{m:>19s}" for m in metrics) + "   s/it")
     for r in rows:

@@ -69,6 +69,7 @@ import torch
 from tqdm import tqdm
 
 from physmotion import skeleton
+from physmotion.contacts import contact_points
 from physmotion.errors import InputError, check_values
 from physmotion.io.artifacts import (
     CAMERA_KEYS,
@@ -83,8 +84,10 @@ from physmotion.kinematics import forward_kinematics, rest_offsets
 from physmotion.losses import (
     DEFAULT_WEIGHTS,
     GM_SIGMA_PX,
+    GROUND_SIGMA_M,
     TERM_UNITS,
     beta_prior,
+    ground_contact_loss,
     init_scale,
     keypoint_weights,
     reprojection_loss,
@@ -121,17 +124,20 @@ _MAX_LS = 25
 DTYPE = torch.float64
 """The fit runs in float64 (SPEC: float32 stalls on this problem)."""
 
-TERMS: tuple[str, ...] = ("2d", "3d", "scale", "beta", "gmm", "thetaacc", "pacc")
+TERMS: tuple[str, ...] = ("2d", "3d", "scale", "beta", "gmm", "thetaacc", "pacc", "ground")
 """The loss terms of the kinematic fit, in the order they are reported."""
 
 KINFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in TERMS)
 
-TUNED_WEIGHTS: dict[str, float] = {"w_beta": 0.5, "w_pacc": 1e-3}
+TUNED_WEIGHTS: dict[str, float] = {"w_beta": 0.5, "w_pacc": 1e-3, "w_ground": 0.0}
 """Where the kinematic fit's weights differ from Table 6 (``losses.DEFAULT_WEIGHTS``), tuned
 on the ``train`` chunks of the default run (docs/kinfit.md): ``w_pacc`` 0.15 -> 1e-3 (with SI
 accelerations the paper's value dominates the data terms and shrinks the body), ``w_beta``
 5e-3 -> 0.5 (the shape prior is centred on the detected body and holds the size against the
-3D term's shrinkage)."""
+3D term's shrinkage). ``w_ground``, a ground prior not in the paper (the lowest foot point
+of each frame on the floor, ``losses.ground_contact_loss``), is off: with 1000 the kinematic
+fit's root error beats smooth's on 12 of 13 chunks instead of 11, but the physics fit then
+improves on it on fewer chunks (docs/kinfit.md "Ground prior")."""
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "iterations": 250,
@@ -149,7 +155,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "gmm_approximation": "exact",
     "progress": True,
     "log_every": 50,
-    "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS} | TUNED_WEIGHTS,
+    "ground_sigma_m": GROUND_SIGMA_M,
+    "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS}
+    | TUNED_WEIGHTS,
 }
 """Defaults of the ``kinfit`` config section (the same values as config.yaml)."""
 
@@ -198,6 +206,7 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
         "beta_prior_center": lambda v: v in _BETA_CENTERS,
         "min_confidence": lambda v: 0.0 <= float(v) <= 1.0,
         "sigma_px": lambda v: float(v) > 0,
+        "ground_sigma_m": lambda v: float(v) > 0,
         "gmm_approximation": lambda v: v in ("exact", "max"),
         "tolerance_grad": lambda v: float(v) >= 0,
         "tolerance_change": lambda v: float(v) >= 0,
@@ -520,6 +529,7 @@ class KinfitLoss:
     sigma_px: float = GM_SIGMA_PX
     gmm_approximation: str = "exact"
     beta_center: Tensor | None = None
+    ground_sigma_m: float = GROUND_SIGMA_M
     _weighted: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def weighted_keypoints(self, like: Tensor) -> dict[str, tuple[Tensor, Tensor]]:
@@ -588,6 +598,9 @@ class KinfitLoss:
             for name in ("thetaacc", "pacc"):
                 if w[f"w_{name}"] > 0:
                     out[name] = smooth[name]
+        if w["w_ground"] > 0:
+            points = contact_points(motion.joints, motion.global_quat, motion.bone_lengths)
+            out["ground"] = ground_contact_loss(points, self.ground_sigma_m)
         return out
 
     def __call__(self, model: KinematicModel) -> tuple[Tensor, dict[str, Tensor]]:
@@ -897,6 +910,7 @@ def prepare_fit(
         float(cfg["sigma_px"]),
         str(cfg["gmm_approximation"]),
         beta0.clone() if cfg["beta_prior_center"] == "detections" else None,
+        ground_sigma_m=float(cfg["ground_sigma_m"]),
     )
     log.info(
         "%s: %d frames, %d knots, %d parameters; initial body: mean bone %.4f m (IK %.4f m, "

@@ -69,6 +69,7 @@ TERM_UNITS: dict[str, str] = {
     "beta": "1: squared norm of beta (or of beta / prior_std), once per sequence",
     "pacc": "m^2/s^4: squared joint linear acceleration, mean over joints and frames",
     "thetaacc": "rad^2/s^4: squared joint angular acceleration, mean over joints and frames",
+    "ground": "m^2: robust squared height of the lowest foot contact point, mean over frames",
 }
 
 GM_SIGMA_PX = 100.0
@@ -349,6 +350,37 @@ def beta_prior(beta: Tensor, prior_std: ArrayLike | None = None) -> Tensor:
         return (beta * beta).sum(-1)
     z = beta / _as(prior_std, beta)
     return (z * z).sum(-1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ground prior (not in the paper's kinematic loss; docs/kinfit.md "Ground prior")
+# ---------------------------------------------------------------------------------------------
+
+GROUND_SIGMA_M = 0.02
+"""Default scale (m) above which a lifted lowest foot point stops pulling (flight phases)."""
+
+
+def ground_contact_loss(points: Tensor, sigma_m: float = GROUND_SIGMA_M) -> Tensor:
+    """Robust squared height of each frame's lowest foot point, mean over frames (m^2).
+
+    ``points``: (T, P, 3) world contact points (z up, ground z = 0), e.g.
+    ``contacts.contact_points``. ``h`` is the lowest point's height in each frame (a hard
+    minimum: a soft one would sit ``temperature log P`` below it and so bias the feet up).
+    Below the ground the cost is ``h^2``; above it Geman-McClure, ``sigma^2 h^2 / (h^2 +
+    sigma^2)``: both ``h^2`` to first order at 0, and saturating at ``sigma^2`` so that frames
+    with both feet in the air (running, jumping) pull little. Zero when the lowest point of
+    every frame is on the ground.
+
+    Why: monocular depth is ambiguous up to the body's size, and the kinematic loss has no cue
+    to it but the detected size (docs/kinfit.md "Ground prior"). The calibrated camera sees the
+    ground, and a person touches it in most frames.
+    """
+    if not sigma_m > 0:
+        raise ValueError(f"ground_contact_loss: sigma_m must be > 0, got {sigma_m}")
+    h = points[..., 2].amin(dim=-1)
+    h2 = h * h
+    above = sigma_m**2 * h2 / (h2 + sigma_m**2)
+    return torch.where(h < 0, h2, above).mean()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -98,9 +98,10 @@ DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
 SI units per kg, Table 6's ``w_dynamics`` (50) and ``w_edot`` (50) bend the motion to fit the
 forces; ``w_pen`` x 10 keeps the mean penetration under 5 mm."""
 
-DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {}
-"""The physics fit's overrides of ``kinfit.weights`` (none by default: the kinematic terms
-weigh what they weighed in the kinematic fit)."""
+DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {"w_ground": 0.0}
+"""The physics fit's overrides of ``kinfit.weights``: the ground prior is off (the contact and
+penetration terms hold the feet to the ground instead); the other kinematic terms weigh what
+they weighed in the kinematic fit."""
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "init": "kinfit",
@@ -468,6 +469,7 @@ def prepare_physics(
             initial_body_beta(det, shape_space, kin_cfg, log, desc)
             if kin_cfg["beta_prior_center"] == "detections"
             else None,
+            ground_sigma_m=float(kin_cfg["ground_sigma_m"]),
         )
         info = {"scale_init": float(scale0), "beta_init": beta0.numpy().tolist()}
     with torch.no_grad():

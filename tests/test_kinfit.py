@@ -32,7 +32,7 @@ R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 CAM_CENTRE = np.array([0.0, -4.5, 1.0])
 T_VEC = -R @ CAM_CENTRE
 
-PRIORS_OFF = {"w_beta": 0.0, "w_gmm": 0.0, "w_pacc": 0.0, "w_thetaacc": 0.0}
+PRIORS_OFF = {"w_beta": 0.0, "w_gmm": 0.0, "w_pacc": 0.0, "w_thetaacc": 0.0, "w_ground": 0.0}
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -337,6 +337,8 @@ def _write_inputs(tmp_path, n: int = 40, kp_mutate=None):
 
 
 def _run(paths, tmp_path, **cfg):
+    # The synthetic motion is not placed on a floor: the ground prior is off.
+    cfg.setdefault("weights", {"w_ground": 0.0})
     out = tmp_path / "kinfit.h5"
     res = kf.make_kinfit_artifact(
         paths["smooth"],

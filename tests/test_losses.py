@@ -558,8 +558,10 @@ def test_default_weights_are_table_6():
         "w_2d": 1e-3, "w_3d": 0.5, "w_scale": 1e-3, "w_beta": 5e-3, "w_gmm": 2.5e-3,
         "w_pacc": 0.15, "w_thetaacc": 1e-4,
     }  # fmt: skip
-    # every unweighted term of this module has a weight and stated units
-    assert all(f"w_{name}" in DEFAULT_WEIGHTS for name in losses.TERM_UNITS)
+    # every unweighted term of this module has a weight and stated units, except the ground
+    # prior, which is not in the paper (its default weight is the kinematic fit's)
+    assert all(f"w_{name}" in DEFAULT_WEIGHTS for name in losses.TERM_UNITS if name != "ground")
+    assert "ground" in losses.TERM_UNITS and "w_ground" not in DEFAULT_WEIGHTS
 
 
 def test_weighted_sum_keeps_terms_by_name():
@@ -657,3 +659,43 @@ def test_smoothness_with_shared_log_increments_equals_the_plain_call():
         finite_differences(
             m["root_pos"], m["root_quat"], m["local_quat"], FPS, local_increments=inc[:, :5]
         )
+
+
+# ---------------------------------------------------------------------------------------------
+# Ground prior
+# ---------------------------------------------------------------------------------------------
+
+
+def _foot_points(lowest: np.ndarray, spread: float = 0.07) -> torch.Tensor:
+    """(T, 8, 3) points whose lowest height per frame is ``lowest`` (the others higher)."""
+    t = len(lowest)
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(t, 8, 3))
+    pts[..., 2] = lowest[:, None] + spread * (1 + rng.random((t, 8)))
+    pts[np.arange(t), rng.integers(0, 8, t), 2] = lowest
+    return torch.tensor(pts, dtype=torch.float64)
+
+
+def test_ground_contact_loss_zero_on_the_floor_and_closed_form_off_it():
+    on_floor = _foot_points(np.zeros(6))
+    assert losses.ground_contact_loss(on_floor).item() == 0.0
+    sigma = 0.02
+    h = np.array([-0.01, -0.002, 0.004, 0.02, 0.3, 0.0])
+    # hand-computed: h^2 below the ground, sigma^2 h^2 / (h^2 + sigma^2) above
+    expected = np.where(h < 0, h**2, sigma**2 * h**2 / (h**2 + sigma**2)).mean()
+    got = losses.ground_contact_loss(_foot_points(h), sigma_m=sigma).item()
+    assert got == pytest.approx(expected, rel=1e-12)
+    # a frame in flight pulls less than sigma^2, a penetrating one grows without bound
+    assert losses.ground_contact_loss(_foot_points(np.array([1.0])), sigma).item() < sigma**2
+    assert losses.ground_contact_loss(_foot_points(np.array([-0.1])), sigma).item() > 10 * sigma**2
+
+
+def test_ground_contact_loss_gradcheck_and_only_the_lowest_point_moves():
+    pts = _foot_points(np.array([-0.01, 0.005, 0.03, 0.2])).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: losses.ground_contact_loss(p, 0.02), (pts,))
+    losses.ground_contact_loss(pts, 0.02).backward()
+    grad = pts.grad.numpy()
+    assert np.all(grad[..., :2] == 0)  # heights only
+    assert np.all((grad[..., 2] != 0).sum(-1) == 1)  # one point per frame: the lowest
+    with pytest.raises(ValueError, match="sigma_m"):
+        losses.ground_contact_loss(pts, 0.0)

@@ -456,7 +456,9 @@ def _tiny_fit(n: int = 12, on_ground: bool = False, zero_forces: bool = False, s
             for p in forces.parameters():
                 p.add_(torch.as_tensor(rng.normal(0, 0.5 / 30.0, p.shape)))
     det = _detections(gt.joints, confidence=0.9)
-    kin_loss = kf.KinfitLoss(det, kf.DEFAULT_CONFIG["weights"], FPS, ss, _prior())
+    # every term on, the (default-off) ground prior too, so each one's gradient is checked
+    kin_weights = {**kf.DEFAULT_CONFIG["weights"], "w_ground": 1000.0}
+    kin_loss = kf.KinfitLoss(det, kin_weights, FPS, ss, _prior())
     weights = {k: 1.0 + v for k, v in pf.DEFAULT_PHYSICS_WEIGHTS.items()}
     return pf.PhysicsModel(model, forces), pf.PhysfitLoss(kin_loss, weights, FPS)
 

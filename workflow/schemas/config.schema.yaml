@@ -149,6 +149,7 @@ properties:
       gmm_approximation: {enum: [exact, max], description: "pose prior: exact mixture, or the best component (SMPLify)"}
       progress: {type: boolean, description: tqdm progress bar on stderr}
       log_every: {type: integer, minimum: 0, description: log the loss every this many iterations (0 = never)}
+      ground_sigma_m: {type: number, exclusiveMinimum: 0, description: "ground prior's Geman-McClure scale (m): a lowest foot point higher than this pulls little"}
       weights:
         type: object
         additionalProperties: false
@@ -161,6 +162,7 @@ properties:
           w_gmm: {type: number, minimum: 0}
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
+          w_ground: {type: number, minimum: 0, description: "ground prior: the lowest foot point of each frame on the floor (not in the paper, docs/kinfit.md)"}
 
   ablations:
     type: array
@@ -214,6 +216,7 @@ properties:
           w_gmm: {type: number, minimum: 0}
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
+          w_ground: {type: number, minimum: 0, description: "ground prior: the lowest foot point of each frame on the floor (not in the paper, docs/kinfit.md)"}
 
   evaluate:
     type: object
