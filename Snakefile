@@ -1,5 +1,6 @@
 # physmotion: physically plausible human motion from video (Xie et al., ICCV 2021, rebuilt).
-# Stages: ingest -> keypoints -> ik -> smooth -> kinfit -> physfit -> evaluate (later: synthesis);
+# Stages: ingest -> keypoints -> ik -> smooth -> kinfit -> physfit -> evaluate -> report, and
+# synthesis (dataset -> dlow_train -> synthesis_evaluate -> synthesis_table);
 # fitted resources: shape_space (train subjects' skeletons), pose_prior (their rotations).
 import os
 
@@ -20,6 +21,7 @@ include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their 
 include: "workflow/rules/physfit.smk"
 include: "workflow/rules/evaluate.smk"  # after physfit (its ablations)
 include: "workflow/rules/report.smk"
+include: "workflow/rules/synthesis.smk"  # after evaluate (its motion stages)
 
 
 rule all:
@@ -35,5 +37,6 @@ rule all:
         all_report_tables(),
         all_chunk_renders(),
         all_chunk_exports(),
+        all_synthesis_outputs(),
         SHAPE_SPACE,
         POSE_PRIOR,

@@ -139,6 +139,7 @@ evaluate:                     # metrics (docs/metrics.md)
   best_forces_max_height_m: 0.1  # stages without forces: only points this low may push (residual with the best forces)
   friction_mu: 1.0            # friction coefficient of the best forces' pyramid and of the friction check (SPEC mu)
   allow_missing_stages: false # a chunk without a stage's row stops the tables (naming it); true: listed as missing
+  extra_fps: [25]             # also score every chunk at these rates (fps / k: every k-th frame, frames 0, k, 2k, ...); 25: the paper's PhysCap comparison
 
 render:                       # an H.264 MP4 per chunk (docs/report.md "Renders"), in the report
   enabled: true
@@ -158,3 +159,19 @@ export:                       # per chunk: export/physfit.bvh and export/contact
   enabled: true
   rotation_order: ZXY         # BVH channels Zrotation Xrotation Yrotation (R = Rz Rx Ry)
   length_unit: m              # m: opens at true size in Blender's default BVH import (Y up, scale 1) | cm
+
+synthesis:                    # motion synthesis with DLow (docs/synthesis.md "Workflow"), results/synthesis/
+  enabled: true               # false: no synthesis job in `rule all`
+  datasets: [cmu]             # windows from these datasets' chunks (motion capture: val is always its ground truth)
+  sources: [gt, kinfit, physfit]  # one DLow per training source: gt (ingest.h5) or a motion stage's artifact
+  history: 25                 # window: history frames (0.5 s at 50 fps, DLow protocol) ...
+  future: 100                 # ... and future frames (2 s)
+  train_stride: 5             # frames between train window starts
+  val_stride: 25              # frames between val window starts
+  seeds: [0]                  # one training per seed; the table gives mean ± std over them
+  samples: 10                 # futures per history (DLow's nk; K of the metrics)
+  threshold: 0.5              # multimodal ground truth: last history poses closer than this (m)
+  plot_windows: 3             # val windows in each sampled-futures plot
+  train:                      # schedule (default: minutes on a CPU | paper: DLow's 500 + 500 epochs) + any TrainConfig key
+    schedule: default
+    device: cpu               # cpu | cuda | auto (CUDA where available)

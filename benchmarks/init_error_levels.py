@@ -66,7 +66,7 @@ def run(presets: list[str], seeds: int, split: str | None) -> pd.DataFrame:
                     make_keypoints_artifact(gt, kp, kp_cfg, metadata=meta)
                     make_ik_artifact(kp, ik, config["ik"], metadata=meta)
                     make_smooth_artifact(ik, sm, config["smooth"], metadata=meta)
-                    table = evaluate_chunk(gt, {"ik": ik, "smooth": sm})
+                    table = evaluate_chunk(gt, {"ik": ik, "smooth": sm}, {"extra_fps": []})
                     table["preset"], table["seed"] = preset, seed
                     rows.append(table)
     return pd.concat(rows, ignore_index=True)

@@ -30,6 +30,11 @@ def sequence_frames(path: str, fmt: str, options: Mapping[str, Any], fps: float)
     raise InputError(f"dataset format '{fmt}' is not supported")
 
 
+def _synth_split(seq: pd.Series) -> str:
+    value = seq.get("synth_split")
+    return str(value) if isinstance(value, str) and value else str(seq["split"])
+
+
 def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
     """One row per chunk: dataset, subject, sequence, chunk, start, stop, and the sheet row."""
     rows = []
@@ -57,6 +62,8 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
                         "sequence_frames": n,
                         "action": seq["action"],
                         "split": seq["split"],
+                        # synthesis split where the sheet gives one (SPEC), else the split
+                        "synth_split": _synth_split(seq),
                         "path": seq["path"],
                         "format": ds["format"],
                         "skeleton_options": options,

@@ -3,8 +3,11 @@
 ``evaluate_chunk`` scores every motion-bearing stage of one chunk against the ingested ground
 truth (physmotion.metrics) and checks its physics (physmotion.plausibility): one row per
 stage, plus a row ``stage = gt`` with the ground truth's own plausibility (its estimation
-columns are NaN). ``summarize`` averages the chunk rows per split, action and stage (frame
-weighted, NaN-aware); ``markdown_tables`` renders both families of tables (docs/metrics.md).
+columns are NaN), at the working fps and at every rate of ``evaluate.extra_fps`` (25 fps, the
+rate of the paper's comparison with PhysCap: every 2nd frame, frames 0, 2, 4, ..., of estimate
+and ground truth alike, scored as a 25 fps motion). ``summarize`` averages the chunk rows per
+split, action, fps and stage (frame weighted, NaN-aware); ``markdown_tables`` renders both
+families of tables (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from physmotion import plausibility as pl
+from physmotion.config import evaluation_rates
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
 from physmotion.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
@@ -48,8 +52,10 @@ def _options(options: Mapping[str, Any] | None) -> dict[str, float]:
     return opts
 
 
-def _motion(art: Artifact) -> dict[str, np.ndarray]:
-    return {name: art.read(name) for name in _MOTION}
+def _motion(art: Artifact, step: int = 1) -> dict[str, np.ndarray]:
+    """The motion datasets, every ``step``-th frame (frames 0, step, 2 step, ...)."""
+    out = {name: art.read(name) for name in _MOTION}
+    return {k: v if k == "bone_lengths" else v[::step] for k, v in out.items()}
 
 
 def _ground_z(gt: Artifact) -> float:
@@ -66,6 +72,7 @@ def stage_plausibility(
     score_cop: bool = False,
     ground_labels: np.ndarray | None = None,
     reference: bool = False,
+    step: int = 1,
 ) -> dict[str, Any]:
     """``residual_forces`` and every plausibility column for one stage artifact.
 
@@ -76,20 +83,25 @@ def stage_plausibility(
     ``reference``, the ground truth's row, the swing load of those best forces as a
     reference). Contact points by forward kinematics of the stage's own rotations and bone
     lengths; ``ground_labels`` (``gt_ground_labels``) decide which feet are in swing.
+
+    ``step`` > 1 scores every ``step``-th frame (0, step, 2 step, ...) as a motion at
+    ``fps / step``: motion and forces subsampled, finite differences (residual, best forces)
+    at that rate, and the residual always recomputed (a stored one is of the full rate).
+    ``gt_labels`` and ``ground_labels`` must be of the subsampled frames.
     """
     opts = _options(options)
-    motion = _motion(art)
-    fps = art.fps
+    motion = _motion(art, step)
+    fps = art.fps / step
     points = pl.contact_points_from_motion(**motion)
     t = points.shape[0]
     body = pl.body_of(motion["bone_lengths"])
     forces = None
     reference_forces = None
     if "contact/forces" in art:
-        forces = art.read("contact/forces")
+        forces = art.read("contact/forces")[::step]
         if forces.shape != (t, pl.NUM_CONTACTS, 3):
             raise ArtifactError(f"{art.path}: contact/forces {forces.shape}, expected ({t}, 8, 3)")
-        if "dynamics/root_residual" in art:
+        if step == 1 and "dynamics/root_residual" in art:
             residual = art.read("dynamics/root_residual")
             if residual.shape != (t, 6):
                 raise ArtifactError(
@@ -137,62 +149,59 @@ def evaluate_chunk(
     stage_paths: Mapping[str, str],
     options: Mapping[str, Any] | None = None,
 ) -> pd.DataFrame:
-    """One row per stage (the ``gt`` row first): sequence metadata, frames, fps, every
-    estimation metric (NaN for ``gt``), ``residual_forces`` and every plausibility metric.
+    """Per evaluated frame rate (the working fps, then ``extra_fps``), one row per stage (the
+    ``gt`` row first): sequence metadata, frames and fps (of that rate), every estimation
+    metric (NaN for ``gt``), ``residual_forces`` and every plausibility metric.
+
+    A rate fps / k scores frames 0, k, 2k, ... of the ground truth and of every stage as a
+    motion sampled at that rate (dt = k / fps): the same figures as evaluating artifacts
+    sampled at that rate from frame 0 (GT contact labels, velocities, finite differences and
+    best forces at that rate; per-frame metrics per frame of that rate).
 
     Args:
         gt_path: the chunk's ``ingest.h5``.
         stage_paths: stage name -> artifact path, in table order.
-        options: the ``evaluate:`` config section (EVALUATE_DEFAULTS for missing keys).
+        options: the ``evaluate:`` config section (EVALUATE_DEFAULTS for missing keys;
+            ``extra_fps``: the rates besides the working fps, default
+            physmotion.config.EVALUATE_EXTRA_FPS).
     """
     opts = _options(options)
     gt = Artifact(gt_path)
-    gt_joints = gt.read("joints")
+    rates = evaluation_rates(gt.fps, (options or {}).get("extra_fps"))
+    gt_joints_full = gt.read("joints")
     ground_z = _ground_z(gt)
-    gt_points = pl.contact_points_from_motion(**_motion(gt))
-    labels = pl.gt_contact_labels(
-        gt_points, gt.fps, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
-    )
-    ground_labels = pl.gt_ground_labels(gt_points, opts["contact_height_m"], ground_z)
     score_cop = str(gt.attrs.get("action", "")) in COP_ACTIONS
     meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
-    gt_row = {**meta, "stage": GT_STAGE, "frames": gt_joints.shape[0], "fps": gt.fps}
-    gt_row.update(dict.fromkeys(METRIC_NAMES, float("nan")))
-    gt_row.update(
-        stage_plausibility(
-            gt,
-            labels,
-            opts,
-            ground_z=ground_z,
-            score_cop=score_cop,
-            ground_labels=ground_labels,
-            reference=True,
-        )
-    )
-    rows = [gt_row]
+    stages: dict[str, tuple[Artifact, np.ndarray]] = {}
     for stage, path in stage_paths.items():
         art = Artifact(path)
         joints = art.read("joints")
-        if joints.shape != gt_joints.shape:
+        if joints.shape != gt_joints_full.shape:
             raise ArtifactError(
-                f"{path}: joints {joints.shape} do not match the ground truth {gt_joints.shape} "
-                f"of {gt_path}"
+                f"{path}: joints {joints.shape} do not match the ground truth "
+                f"{gt_joints_full.shape} of {gt_path}"
             )
         if art.fps != gt.fps:
             raise ArtifactError(f"{path}: fps {art.fps} differs from the ground truth's {gt.fps}")
-        row = {**meta, "stage": stage, "frames": joints.shape[0], "fps": gt.fps}
-        row.update(estimation_metrics(joints, gt_joints))
-        row.update(
-            stage_plausibility(
-                art,
-                labels,
-                opts,
-                ground_z=ground_z,
-                score_cop=score_cop,
-                ground_labels=ground_labels,
-            )
+        stages[stage] = (art, joints)
+    rows = []
+    for rate, step in rates:
+        gt_joints = gt_joints_full[::step]
+        gt_points = pl.contact_points_from_motion(**_motion(gt, step))
+        labels = pl.gt_contact_labels(
+            gt_points, rate, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
         )
-        rows.append(row)
+        ground_labels = pl.gt_ground_labels(gt_points, opts["contact_height_m"], ground_z)
+        common = {"ground_z": ground_z, "score_cop": score_cop, "ground_labels": ground_labels}
+        gt_row = {**meta, "stage": GT_STAGE, "frames": gt_joints.shape[0], "fps": rate}
+        gt_row.update(dict.fromkeys(METRIC_NAMES, float("nan")))
+        gt_row.update(stage_plausibility(gt, labels, opts, **common, reference=True, step=step))
+        rows.append(gt_row)
+        for stage, (art, joints) in stages.items():
+            row = {**meta, "stage": stage, "frames": gt_joints.shape[0], "fps": rate}
+            row.update(estimation_metrics(joints[::step], gt_joints))
+            row.update(stage_plausibility(art, labels, opts, **common, step=step))
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -258,42 +267,74 @@ def _weighted(group: pd.DataFrame) -> pd.Series:
 CHUNK_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "chunk")
 
 
-def missing_stage_rows(per_chunk: pd.DataFrame, stages: Sequence[str]) -> list[str]:
+def _rate_key(fps: Any) -> float:
+    """An fps as compared across tables (metrics.tsv stores 4 decimals)."""
+    return round(float(fps), 3)
+
+
+def missing_stage_rows(
+    per_chunk: pd.DataFrame, stages: Sequence[str], rates: Sequence[float] | None = None
+) -> list[str]:
     """``"<dataset>/<subject>/<sequence>/<chunk>: <stage>"`` for every chunk of ``per_chunk``
-    that has no row for one of ``stages`` (so a table would average fewer chunks)."""
+    that has no row for one of ``stages`` (so a table would average fewer chunks).
+
+    With an ``fps`` column, per evaluated rate (``rates``; None: every rate ``per_chunk``
+    has): ``"<dataset>/<subject>/<sequence>/<chunk> at <rate> fps: <stage>"``.
+    """
     keys = [k for k in CHUNK_KEYS if k in per_chunk]
+    by_rate = "fps" in per_chunk
+    if by_rate:
+        wanted = sorted(
+            {_rate_key(r) for r in (per_chunk["fps"] if rates is None else rates)}, reverse=True
+        )
     missing = []
     for key, group in per_chunk.groupby(keys, sort=True):
-        have = set(group["stage"])
         name = "/".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
-        missing += [f"{name}: {stage}" for stage in stages if stage not in have]
+        if not by_rate:
+            have = set(group["stage"])
+            missing += [f"{name}: {stage}" for stage in stages if stage not in have]
+            continue
+        have_at = set(zip(group["fps"].map(_rate_key), group["stage"], strict=True))
+        for rate in wanted:
+            missing += [
+                f"{name} at {rate:g} fps: {stage}"
+                for stage in stages
+                if (rate, stage) not in have_at
+            ]
     return missing
 
 
 def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None) -> pd.DataFrame:
-    """Per split x action x stage, plus an ``all`` action per split: frame-weighted means over
-    the chunks that have a value (penetration_mm weighted by penetrating point-frames,
-    foot_skate_mm by GT contact point-frames, cop_inside_support_frac by its scored frames),
-    maxima (``*_max_*``), minima (``normal_force_min_N``) and the sum of ``cop_frames``."""
+    """Per split x action x fps x stage, plus an ``all`` action per split: frame-weighted
+    means over the chunks that have a value (penetration_mm weighted by penetrating
+    point-frames, foot_skate_mm by GT contact point-frames, cop_inside_support_frac by its
+    scored frames), maxima (``*_max_*``), minima (``normal_force_min_N``) and the sum of
+    ``cop_frames``. Rows ordered split (``val`` first), action (``all`` first), fps (the
+    working rate first), stage."""
     stage_order = list(stage_order or dict.fromkeys(per_chunk["stage"]))
+    rate = ["fps"] if "fps" in per_chunk else []
     parts = []
-    for (split, action, stage), g in per_chunk.groupby(["split", "action", "stage"]):
-        parts.append({"split": split, "action": action, "stage": stage, **_weighted(g)})
-    for (split, stage), g in per_chunk.groupby(["split", "stage"]):
-        parts.append({"split": split, "action": "all", "stage": stage, **_weighted(g)})
+    for key, g in per_chunk.groupby(["split", "action", *rate, "stage"]):
+        parts.append(dict(zip(["split", "action", *rate, "stage"], key, strict=True)))
+        parts[-1].update(_weighted(g))
+    for key, g in per_chunk.groupby(["split", *rate, "stage"]):
+        parts.append({"action": "all", **dict(zip(["split", *rate, "stage"], key, strict=True))})
+        parts[-1].update(_weighted(g))
     table = pd.DataFrame(parts)
+    first = ["split", "action", *rate, "stage"]
+    table = table[first + [c for c in table.columns if c not in first]]
     table["stage"] = pd.Categorical(table["stage"], categories=stage_order, ordered=True)
     table["_all"] = table["action"] != "all"
-    table = table.sort_values(
-        ["split", "_all", "action", "stage"], ascending=[False, True, True, True]
-    )
+    order = ["split", "_all", "action", *rate, "stage"]
+    table = table.sort_values(order, ascending=[False, True, True, *([False] * len(rate)), True])
     return table.drop(columns="_all").reset_index(drop=True)
 
 
 # --- markdown ---------------------------------------------------------------------------------
 
 
-def _fmt(value: Any, digits: int) -> str:
+def format_value(value: Any, digits: int) -> str:
+    """A table cell: a number with ``digits`` decimals, NaN as ``n/a``, anything else as text."""
     try:
         x = float(value)
     except (TypeError, ValueError):
@@ -311,17 +352,54 @@ def _digits(metric: str) -> int:
     return 2
 
 
-def _sections(summary: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
-    """(split, action, rows) in table order: the val split first, ``all`` first per split."""
+def _sections(summary: pd.DataFrame) -> list[tuple[str, str, float | None, pd.DataFrame]]:
+    """(split, action, fps, rows) in table order: the val split first, ``all`` first per
+    split, the working (highest) rate first per action (fps None without an ``fps`` column)."""
     out = []
     for split in sorted(summary["split"].unique(), key=lambda s: (s != "val", s)):
         sub = summary[summary["split"] == split]
         for action in ["all", *sorted(a for a in sub["action"].unique() if a != "all")]:
-            out.append((split, action, sub[sub["action"] == action]))
+            rows = sub[sub["action"] == action]
+            if "fps" not in rows:
+                out.append((split, action, None, rows))
+                continue
+            for rate in sorted(rows["fps"].unique(), reverse=True):
+                out.append((split, action, float(rate), rows[rows["fps"] == rate]))
     return out
 
 
-def _table(rows: pd.DataFrame, cols: Sequence[str], fmt: Mapping[str, int]) -> list[str]:
+def _heading(split: str, action: str, rate: float | None) -> str:
+    where = f"## split `{split}`, action `{action}`"
+    return where if rate is None else f"{where}, {rate:g} fps"
+
+
+def _summary_rates(summary: pd.DataFrame, fps: float) -> list[float]:
+    """The summary's rates, highest first (``[fps]`` without an ``fps`` column)."""
+    if "fps" not in summary:
+        return [float(fps)]
+    return sorted({float(r) for r in summary["fps"]}, reverse=True)
+
+
+def _rates_title(rates: Sequence[float]) -> str:
+    names = [f"{r:g}" for r in rates]
+    return (", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0]) + " fps"
+
+
+def _subsampled(rates: Sequence[float], fps: float) -> list[str]:
+    """ "25 fps (every 2nd frame: frames 0, 2, 4, ...)" for every rate below the working fps."""
+    out = []
+    for r in rates:
+        step = round(float(fps) / r)
+        if step > 1:
+            nth = {2: "2nd", 3: "3rd"}.get(step, f"{step}th")
+            out.append(f"{r:g} fps (every {nth} frame: frames 0, {step}, {2 * step}, ...)")
+    return out
+
+
+def markdown_table(rows: pd.DataFrame, cols: Sequence[str], fmt: Mapping[str, int]) -> list[str]:
+    """The lines of a Markdown pipe table of ``rows``' columns ``cols``: ``stage`` as text,
+    ``frames`` as an integer, every other cell by :func:`format_value` with ``fmt[col]``
+    decimals (default 2)."""
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for _, r in rows.iterrows():
         vals = []
@@ -331,7 +409,7 @@ def _table(rows: pd.DataFrame, cols: Sequence[str], fmt: Mapping[str, int]) -> l
             elif c == "frames":
                 vals.append(str(int(r[c])))
             else:
-                vals.append(_fmt(r[c], fmt.get(c, 2)))
+                vals.append(format_value(r[c], fmt.get(c, 2)))
         lines.append("| " + " | ".join(vals) + " |")
     return lines
 
@@ -341,16 +419,32 @@ def estimation_markdown(summary: pd.DataFrame, dataset: str, fps: float) -> str:
     est = [m for m in METRIC_NAMES if m in summary]
     has_est = summary[est].notna().any(axis=1) if est else pd.Series(False, index=summary.index)
     rows = summary[has_est]
-    lines = [f"# Estimation metrics: dataset `{dataset}`, {fps:g} fps", ""]
+    rates = _summary_rates(summary, fps)
+    lines = [f"# Estimation metrics: dataset `{dataset}`, {_rates_title(rates)}", ""]
     lines.append(
         "Errors in mm against the ingested ground truth (`mpjpe_mm` root-aligned, 15 joints, no "
         "Procrustes; `foot_vxy_err_mm` per frame). Frame-weighted means over chunks; `frames` is "
         "the number of frames behind each figure. The headline split is `val`: its subjects fed "
         "no fitted prior."
     )
-    for split, action, t in _sections(rows):
-        lines += ["", f"## split `{split}`, action `{action}`", ""]
-        lines += _table(t, ["stage", "frames", *est], dict.fromkeys(est, 1))
+    sub = _subsampled(rates, fps)
+    if sub:
+        lines += [
+            "",
+            f"Frame rates: {fps:g} fps is the working rate (every frame); "
+            + "; ".join(sub)
+            + " scores those frames of the estimate and of the ground truth as a motion at that "
+            "rate"
+            + (" (25 fps: the paper's comparison with PhysCap)" if 25.0 in rates else "")
+            + ". `e_smooth_mm`, `sigma_smooth_mm` and `foot_vxy_err_mm` are per frame of the "
+            "table's rate: a "
+            f"constant velocity error gives {round(fps / rates[-1])} times the {fps:g} fps value "
+            f"per frame at {rates[-1]:g} fps (about what the fits show), noise independent from "
+            "frame to frame about the same value.",
+        ]
+    for split, action, rate, t in _sections(rows):
+        lines += ["", _heading(split, action, rate), ""]
+        lines += markdown_table(t, ["stage", "frames", *est], dict.fromkeys(est, 1))
     return "\n".join(lines) + "\n"
 
 
@@ -360,7 +454,8 @@ def plausibility_markdown(
     """The "Physics plausibility" tables, per split and action, ``gt`` beside the stages."""
     opts = _options(options)
     cols = [m for m in PLAUSIBILITY_NAMES if m in summary]
-    lines = [f"# Physics plausibility: dataset `{dataset}`, {fps:g} fps", ""]
+    rates = _summary_rates(summary, fps)
+    lines = [f"# Physics plausibility: dataset `{dataset}`, {_rates_title(rates)}", ""]
     lines.append(
         "`root_residual_N_per_kg` (`_torque_Nm_per_kg`): norm of the root residual force "
         "(torque about the root) of eq. 3 per kg of body mass, mean over frames 1..T-2, "
@@ -383,15 +478,27 @@ def plausibility_markdown(
         "n/a: not applicable. Frame-weighted means over the chunks that have a value; maxima "
         "and minima over chunks (docs/metrics.md)."
     )
+    sub = _subsampled(rates, fps)
+    if sub:
+        lines += [
+            "",
+            "Frame rates: at "
+            + "; ".join(sub)
+            + " the motion of every stage and of the ground truth is scored as a motion sampled "
+            "at that rate: GT contact labels from those frames (speeds at that rate), the root "
+            "residual recomputed by finite differences at that rate with the stage's forces at "
+            f"those frames (a stored {fps:g} fps residual is not used), the best non-negative "
+            "forces of that motion; `foot_skate_mm` per frame of that rate.",
+        ]
     fmt = {m: _digits(m) for m in cols}
     motion = [c for c in ("residual_forces", *cols) if c in summary and c not in FORCE_CHECK_NAMES]
     forces = [c for c in cols if c in FORCE_CHECK_NAMES]
-    for split, action, t in _sections(summary):
-        lines += ["", f"## split `{split}`, action `{action}`", ""]
-        lines += _table(t, ["stage", "frames", *motion], fmt)
+    for split, action, rate, t in _sections(summary):
+        lines += ["", _heading(split, action, rate), ""]
+        lines += markdown_table(t, ["stage", "frames", *motion], fmt)
         if forces:
             lines += ["", "Contact-force checks:", ""]
-            lines += _table(t, ["stage", "frames", *forces], fmt)
+            lines += markdown_table(t, ["stage", "frames", *forces], fmt)
     return "\n".join(lines) + "\n"
 
 

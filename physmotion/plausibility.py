@@ -517,16 +517,20 @@ def cop_inside_support(
     """(T,) per frame: 1.0 if the centre of pressure lies in the support polygon, 0.0 if not,
     NaN where the frame is not scored (total normal force <= ``min_load_bw`` body weights).
 
-    The support polygon is the convex hull of the xy of ``points`` (the estimate's own
-    contact points, where the forces act) that the ground truth has in contact (``labels``):
-    the labels come from the ground truth, independent of the forces; the positions from the
-    estimate, so the check is not confused by a global position error. A point or segment
-    (one or two points in contact) counts as a degenerate polygon; a frame without GT contact
-    has none (outside). Inside means within ``margin_m`` of the polygon.
+    The support polygon is the convex hull of the soles of the feet that the ground truth
+    has on the ground: all 4 xy ``points`` (the estimate's own contact points, where the forces
+    act) of every foot with at least one point in GT contact (``labels``, e.g.
+    ``gt_ground_labels``; a foot is in support unless it is in swing, ``swing_feet``). The
+    labels come from the ground truth, independent of the forces; the positions from the
+    estimate, so the check is not confused by a global position error. The whole sole counts
+    because the foot box's corners are not the foot's true outline: a standing ground truth
+    often has its box's toe corners a few cm up while its toes are on the floor. A frame
+    without GT contact has no support (outside). Inside means within ``margin_m`` of the
+    polygon.
     """
     cop = center_of_pressure(forces, points, min_load_bw * body_weight_N)
     p = np.asarray(points, dtype=float)
-    lab = np.asarray(labels, dtype=bool)
+    lab = np.repeat(~swing_feet(labels), 4, axis=1)
     out = np.full(cop.shape[0], np.nan)
     for t in np.flatnonzero(np.isfinite(cop).all(-1)):
         hull = convex_hull_2d(p[t, lab[t], :2])
@@ -614,7 +618,7 @@ def plausibility_metrics(
         swing_load_frac_bw=swing_load_frac_bw(forces, swing_labels, weight),
     )
     if score_cop:
-        inside = cop_inside_support(forces, points, gt_labels, weight)
+        inside = cop_inside_support(forces, points, swing_labels, weight)
         scored = inside[np.isfinite(inside)]
         out["cop_inside_support_frac"] = float(scored.mean()) if scored.size else nan
         out["cop_frames"] = float(scored.size)

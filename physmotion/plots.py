@@ -131,13 +131,15 @@ def _shade_contacts(ax: Axes, labels: np.ndarray, fps: float, label: str | None)
         label = None
 
 
-def _figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float) -> Figure:
+    """A ``width`` x ``height`` inch figure (constrained layout, Agg canvas, the plots' DPI)."""
     fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _suptitle(fig: Figure, title: str, what: str) -> None:
+def set_figure_title(fig: Figure, title: str, what: str) -> None:
+    """The figure's title: ``title: what`` (``what`` alone without a title)."""
     fig.suptitle(f"{title}: {what}" if title else what, fontsize=13)
 
 
@@ -171,7 +173,7 @@ def contact_force_figure(
     t = _time(fz.shape[0], fps)
     top = max(1.25 * weight, 1.05 * float(np.nanmax(fz, initial=0.0)))
     bottom = min(0.0, 1.05 * float(np.nanmin(fz, initial=0.0)))
-    fig = _figure(13, 6.5)
+    fig = new_figure(13, 6.5)
     axes = fig.subplots(2, 1)
     for i, (ax, foot) in enumerate(zip(axes, FEET, strict=True)):
         _shade_contacts(ax, feet[:, i], fps, "ground-truth contact")
@@ -190,7 +192,7 @@ def contact_force_figure(
         )
         sec.set_ylabel("vertical force (× body weight m g)")
         ax.legend(loc="upper left", bbox_to_anchor=(1.08, 1.0), fontsize=9, framealpha=0.9)
-    _suptitle(fig, title, "vertical contact force per foot (physics fit)")
+    set_figure_title(fig, title, "vertical contact force per foot (physics fit)")
     return fig
 
 
@@ -219,7 +221,7 @@ def foot_height_figure(
     frames = next(iter(heights.values())).shape[0]
     t = _time(frames, fps)
     feet = foot_contact(point_labels) if point_labels is not None else None
-    fig = _figure(13, 6.5)
+    fig = new_figure(13, 6.5)
     axes = fig.subplots(2, 1)
     for i, (ax, foot) in enumerate(zip(axes, FEET, strict=True)):
         if feet is not None:
@@ -242,7 +244,7 @@ def foot_height_figure(
         ax.set_ylabel("height above ground (cm)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9, framealpha=0.9)
-    _suptitle(fig, title, "foot heights")
+    set_figure_title(fig, title, "foot heights")
     return fig
 
 
@@ -261,7 +263,7 @@ def root_trajectory_figure(roots: Mapping[str, np.ndarray], title: str = "") -> 
     """
     if not roots:
         raise ValueError("root_trajectory_figure: no stage to plot")
-    fig = _figure(7.5, 7.0)
+    fig = new_figure(7.5, 7.0)
     ax = fig.subplots()
     xy_all = []
     for stage, r in roots.items():
@@ -297,7 +299,7 @@ def root_trajectory_figure(roots: Mapping[str, np.ndarray], title: str = "") -> 
     ax.scatter([], [], color="gray", marker="o", label="start")
     ax.scatter([], [], color="gray", marker="x", label="end")
     ax.legend(loc="best", fontsize=9, framealpha=0.9)
-    _suptitle(fig, title, "root (pelvis) trajectory from above")
+    set_figure_title(fig, title, "root (pelvis) trajectory from above")
     return fig
 
 
@@ -325,7 +327,7 @@ def jitter_figure(
     n = len(names)
     width = 0.8 / len(errors)
     x = np.arange(n)
-    fig = _figure(12, 5.5)
+    fig = new_figure(12, 5.5)
     ax = fig.subplots()
     for k, (stage, e) in enumerate(errors.items()):
         e = np.asarray(e, dtype=float)
@@ -343,7 +345,7 @@ def jitter_figure(
     ax.set_ylabel("e_smooth (mm per frame)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", fontsize=9, framealpha=0.9)
-    _suptitle(fig, title, "per-joint jitter e_smooth vs ground truth (lower is smoother)")
+    set_figure_title(fig, title, "per-joint jitter e_smooth vs ground truth (lower is smoother)")
     return fig
 
 
@@ -364,7 +366,7 @@ def loss_figure(losses: Mapping[str, Mapping[str, np.ndarray]], title: str = "")
     """
     if not losses:
         raise ValueError("loss_figure: no fit to plot")
-    fig = _figure(13, 5.5)
+    fig = new_figure(13, 5.5)
     axes = np.atleast_1d(fig.subplots(1, len(losses)))
     for ax, (fit, terms) in zip(axes, losses.items(), strict=True):
         if "total" not in terms:
@@ -395,7 +397,7 @@ def loss_figure(losses: Mapping[str, Mapping[str, np.ndarray]], title: str = "")
         ax.set_ylabel("weighted loss term (dimensionless)")
         ax.grid(alpha=0.3)
         ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, framealpha=0.9)
-    _suptitle(fig, title, "loss per iteration of the fits")
+    set_figure_title(fig, title, "loss per iteration of the fits")
     return fig
 
 

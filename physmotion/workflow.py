@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import sys
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, TextIO
 
 import torch
 
@@ -35,3 +37,41 @@ def run_stage(snakemake: Any, main: Callable[[Any, logging.Logger], None]) -> No
     except Exception as exc:
         log.error("%s: %s", type(exc).__name__, exc)
         raise
+
+
+class _LineWriter(io.TextIOBase):
+    """A text stream that writes every carriage-return refresh of a progress bar as its own
+    line to ``stream`` (a terminal redraws the line; a log file gets them one under another)."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        for part in text.replace("\r", "\n").split("\n"):
+            if part.strip():
+                self.stream.write(part.rstrip() + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+@contextlib.contextmanager
+def stderr_to_log_file(log: logging.Logger) -> Iterator[None]:
+    """Send what the block writes to ``sys.stderr`` (tqdm's progress bars) to the log file of
+    ``log`` (as :func:`run_stage` set it up), one line per refresh, instead of the terminal,
+    where the bars of parallel jobs would interleave; the logger's own lines still go to both.
+    Without a log file, a no-op."""
+    files = [h for h in log.handlers if isinstance(h, logging.FileHandler)]
+    if not files:
+        yield
+        return
+    writer = _LineWriter(files[0].stream)  # the handler's own file object: one file position
+    try:
+        with contextlib.redirect_stderr(writer):
+            yield
+    finally:
+        writer.flush()

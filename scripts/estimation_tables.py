@@ -2,6 +2,7 @@
 
 import pandas as pd
 
+from physmotion.config import evaluation_rates
 from physmotion.errors import InputError
 from physmotion.evaluation import markdown_tables, missing_stage_rows, summarize
 from physmotion.io.atomic import atomic_text
@@ -12,7 +13,8 @@ def main(snakemake, log):
     opts = snakemake.params.options
     per_chunk = pd.concat([pd.read_csv(p, sep="\t") for p in snakemake.input], ignore_index=True)
     evaluate = opts.get("evaluate") or {}
-    missing = missing_stage_rows(per_chunk, opts.get("stages") or [])
+    rates = [rate for rate, _ in evaluation_rates(opts["fps"], evaluate.get("extra_fps"))]
+    missing = missing_stage_rows(per_chunk, opts.get("stages") or [], rates)
     if missing and not evaluate.get("allow_missing_stages", False):
         raise InputError(
             f"dataset {opts['dataset']}: {len(missing)} stage row(s) missing from the chunks' "

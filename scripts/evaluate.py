@@ -11,9 +11,10 @@ def main(snakemake, log):
     table = evaluate_chunk(snakemake.input.gt, stages, opts.get("evaluate"))
     for _, row in table.iterrows():  # the gt row has no estimation metrics (nan)
         log.info(
-            "%s: MPJPE %.1f mm, root %.1f mm, e_smooth %.2f mm; root residual %.3f N/kg (%s "
-            "forces), penetration %.1f mm, foot skate %.2f mm/frame",
+            "%s at %g fps: MPJPE %.1f mm, root %.1f mm, e_smooth %.2f mm; root residual %.3f "
+            "N/kg (%s forces), penetration %.1f mm, foot skate %.2f mm/frame",
             row["stage"],
+            row["fps"],
             row["mpjpe_mm"],
             row["root_err_mm"],
             row["e_smooth_mm"],

@@ -6,7 +6,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from physmotion.config import ConfigError, dataset_skeleton_options, load_schema, validate_config
+from physmotion.config import (
+    ConfigError,
+    dataset_skeleton_options,
+    evaluation_rates,
+    load_schema,
+    validate_config,
+)
+from physmotion.synthesis.settings import paper_schedule, workflow_train_config
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = load_schema(REPO / "workflow/schemas/config.schema.yaml")
@@ -20,6 +27,7 @@ def config():
 
 def test_default_config_is_valid(config):
     validate_config(config, SCHEMA)
+    workflow_train_config(config["synthesis"])  # the start-up check of synthesis.train
 
 
 @pytest.mark.parametrize("overlay", sorted((REPO / "config").glob("*.yaml")), ids=lambda p: p.name)
@@ -28,6 +36,9 @@ def test_overlays_are_valid(config, overlay):
         over = yaml.safe_load(f) or {}
     merged = _merge(copy.deepcopy(config), over)
     validate_config(merged, SCHEMA)
+    train = workflow_train_config(merged["synthesis"])
+    if overlay.name == "paper.yaml":
+        assert train == paper_schedule()  # DLow's published schedule, device auto
 
 
 def _merge(base, over):
@@ -75,3 +86,20 @@ def test_skeleton_options_resolution(config):
         dataset_skeleton_options(ds, "nope")
     with pytest.raises(ConfigError, match="several"):
         dataset_skeleton_options(ds, None)
+
+
+def test_evaluation_rates_keep_every_kth_frame_and_reject_other_rates(config):
+    assert config["evaluate"]["extra_fps"] == [25]
+    assert evaluation_rates(50, [25]) == [(50.0, 1), (25.0, 2)]
+    assert evaluation_rates(50, None) == [(50.0, 1), (25.0, 2)]  # the default
+    assert evaluation_rates(50, []) == [(50.0, 1)]
+    assert evaluation_rates(50, [10, 50, 25, 25]) == [(50.0, 1), (25.0, 2), (10.0, 5)]
+    for bad in (30, 100, 0):  # 50 / 30 is no integer step; 100 fps is above the working rate
+        with pytest.raises(ConfigError, match=r"^config: evaluate\.extra_fps = ") as err:
+            evaluation_rates(50, [bad])
+        assert "50 / k for an integer k >= 2, e.g. 25, 16.67, 12.5, 10" in str(err.value)
+        assert "\n" not in str(err.value)
+    bad = copy.deepcopy(config)
+    bad["evaluate"]["extra_fps"] = [-25]
+    with pytest.raises(ConfigError, match=r"evaluate\.extra_fps\.0"):
+        validate_config(bad, SCHEMA)

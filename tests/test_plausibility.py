@@ -297,6 +297,20 @@ def test_cop_inside_and_outside_a_known_square():
     assert math.isnan(pl.cop_inside_support_frac(f[4:5], pts[4:5], lab[4:5], weight))
 
 
+def test_cop_support_is_the_whole_sole_of_a_foot_on_the_ground():
+    """A foot with only its heel corners in GT contact supports with its whole sole; a foot in
+    swing (no point in contact) supports nothing."""
+    weight = 1000.0
+    pts = _square_points(2)  # left foot: the unit square, corners 0-3; right foot 3 m away
+    lab = np.zeros((2, 8), dtype=bool)
+    lab[:, [2, 3]] = True  # only two corners of the left foot touch in the ground truth
+    f = np.zeros((2, 8, 3))
+    f[0, [0, 1], 2] = 500.0  # the CoP on the two corners the GT has lifted: still on the sole
+    f[1, 4:, 2] = 250.0  # all load on the right foot, which is in swing
+    inside = pl.cop_inside_support(f, pts, lab, weight)
+    np.testing.assert_array_equal(inside, [1.0, 0.0])
+
+
 def test_convex_hull_and_degenerate_support():
     hull = pl.convex_hull_2d(np.array([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1], [1, 0]]))
     assert len(hull) == 4
@@ -316,7 +330,7 @@ def test_convex_hull_and_degenerate_support():
 META = {"dataset": "toy", "subject": "s1", "sequence": "q1", "split": "val", "chunk": "c00"}
 
 
-def _write_motion(path, stage, m, action, extra=None, attrs=None):
+def _write_motion(path, stage, m, action, extra=None, attrs=None, fps=FPS):
     joints, glob = kinematics.forward_kinematics_np(
         m["root_pos"], m["root_quat"], m["local_quat"], m["bone_lengths"]
     )
@@ -326,7 +340,7 @@ def _write_motion(path, stage, m, action, extra=None, attrs=None):
     write_artifact(
         path,
         stage,
-        FPS,
+        fps,
         datasets,
         config={"ground_offset_m": 0.0},
         attrs={**META, "action": action, **(attrs or {})},
@@ -359,7 +373,7 @@ def _chunk(tmp_path, action="standing", stored_residual=None):
 
 def test_evaluate_chunk_columns_and_nan_pattern(tmp_path):
     gt_path, stages = _chunk(tmp_path)
-    table = evaluation.evaluate_chunk(gt_path, stages, {"contact_height_m": 0.03})
+    table = evaluation.evaluate_chunk(gt_path, stages, {"contact_height_m": 0.03, "extra_fps": []})
     assert list(table["stage"]) == ["gt", "kinfit", "physfit"]
     for col in ("residual_forces", *pl.PLAUSIBILITY_NAMES, "mpjpe_mm"):
         assert col in table
@@ -396,11 +410,23 @@ def test_a_stored_residual_is_used_and_non_standing_skips_the_cop(tmp_path):
     stored = np.full((20, 6), np.nan)
     stored[1:-1] = [0.0, 3.0, 4.0, 1.0, 0.0, 0.0]
     gt_path, stages = _chunk(tmp_path, action="walking", stored_residual=stored)
-    rows = evaluation.evaluate_chunk(gt_path, stages).set_index("stage")
+    table = evaluation.evaluate_chunk(gt_path, stages)  # default rates: 50 and 25 fps
+    assert list(zip(table["fps"], table["stage"], strict=True)) == [
+        (r, s) for r in (50.0, 25.0) for s in ("gt", "kinfit", "physfit")
+    ]
+    rows = table[table["fps"] == 50].set_index("stage")
     assert rows.loc["physfit", "root_residual_N_per_kg"] == pytest.approx(5.0)
     assert rows.loc["physfit", "root_residual_torque_Nm_per_kg"] == pytest.approx(1.0)
     assert math.isnan(rows.loc["physfit", "cop_inside_support_frac"])
     assert rows.loc["physfit", "cop_frames"] == 0
+    # At 25 fps the stored (50 fps) residual is not used: recomputed from the motion and the
+    # forces at frames 0, 2, 4, ..., it is the sideways push of the still body's forces.
+    half = table[table["fps"] == 25].set_index("stage")
+    assert (half["frames"] == 10).all()
+    assert half.loc["physfit", "root_residual_N_per_kg"] == pytest.approx(1.5 * G / 8, rel=1e-3)
+    # the kinematic fit slides 1 mm per 50 fps frame: 2 mm per 25 fps frame
+    assert rows.loc["kinfit", "foot_skate_mm"] == pytest.approx(1.0, abs=1e-6)
+    assert half.loc["kinfit", "foot_skate_mm"] == pytest.approx(2.0, abs=1e-6)
 
 
 def test_summary_is_nan_aware_and_markdown_prints_na(tmp_path):
@@ -412,18 +438,27 @@ def test_summary_is_nan_aware_and_markdown_prints_na(tmp_path):
     other.loc[other["stage"] == "physfit", "friction_violation_frac"] = np.nan
     other["penetration_max_mm"] = 99.0
     table = evaluation.summarize(pd.concat([per_chunk, other], ignore_index=True))
-    row = table[(table["action"] == "all") & (table["stage"] == "physfit")].iloc[0]
+    at_50 = table[table["fps"] == 50]
+    row = at_50[(at_50["action"] == "all") & (at_50["stage"] == "physfit")].iloc[0]
     assert row["frames"] == 80 and row["chunks"] == 2
+    half = table[(table["fps"] == 25) & (table["action"] == "all") & (table["stage"] == "physfit")]
+    assert half["frames"].item() == 10 + 60 and half["chunks"].item() == 2
     assert row["friction_violation_frac"] == pytest.approx(1 / 8)  # only the chunk with a value
     assert row["penetration_max_mm"] == 99.0  # a maximum, not a mean
-    kin = table[(table["action"] == "all") & (table["stage"] == "kinfit")].iloc[0]
+    kin = at_50[(at_50["action"] == "all") & (at_50["stage"] == "kinfit")].iloc[0]
     assert math.isnan(kin["normal_force_min_N"])
     text = evaluation.markdown_tables(table, "toy", FPS, {"friction_mu": 1.0})
     est, phys = text.split("# Physics plausibility")
+    assert est.startswith("# Estimation metrics: dataset `toy`, 50 and 25 fps")
     assert "| kinfit |" in est and "| gt |" not in est
-    assert "| gt | 80 | best_nonneg |" in phys and "n/a" in phys
-    assert "best non-negative forces" in phys
-    assert "## split `val`, action `standing`" in phys
+    assert "| gt | 80 | best_nonneg |" in phys and "| gt | 70 | best_nonneg |" in phys
+    assert "n/a" in phys and "best non-negative forces" in phys
+    assert "every 2nd frame: frames 0, 2, 4, ..." in est and "frames 0, 2, 4, ..." in phys
+    for part in (est, phys):  # per split and action, the working rate first
+        headings = [ln for ln in part.splitlines() if ln.startswith("## ")]
+        assert headings == [
+            f"## split `val`, action `{a}`, {r} fps" for a in ("all", "standing") for r in (50, 25)
+        ]
 
 
 def test_nan_weighted_mean():
@@ -463,3 +498,133 @@ def test_missing_stage_rows_name_the_chunk_and_stage():
         "d/s1/q/c01: physfit"
     ]
     assert evaluation.missing_stage_rows(per_chunk, ["kinfit"]) == []
+
+
+def test_missing_stage_rows_per_rate():
+    rows = []
+    have = {"c00": {50.0: ["gt", "kinfit"], 25.0: ["gt", "kinfit"]}, "c01": {50.0: ["kinfit"]}}
+    for chunk, by_rate in have.items():
+        for fps, stages in by_rate.items():
+            rows += [
+                {
+                    "dataset": "d",
+                    "subject": "s",
+                    "sequence": "q",
+                    "chunk": chunk,
+                    "fps": fps,
+                    "stage": x,
+                }
+                for x in stages
+            ]
+    per_chunk = pd.DataFrame(rows)
+    # c01 lacks its 25 fps rows: named per rate (the rates the chunks have, or the ones asked)
+    assert evaluation.missing_stage_rows(per_chunk, ["kinfit"]) == ["d/s/q/c01 at 25 fps: kinfit"]
+    assert evaluation.missing_stage_rows(per_chunk, ["kinfit"], [50.0, 25.0, 10.0]) == [
+        "d/s/q/c00 at 10 fps: kinfit",
+        "d/s/q/c01 at 25 fps: kinfit",
+        "d/s/q/c01 at 10 fps: kinfit",
+    ]
+    assert evaluation.missing_stage_rows(per_chunk[per_chunk["fps"] == 50], ["kinfit"]) == []
+
+
+# --- frame rates ------------------------------------------------------------------------------
+
+
+def _moving(times: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Motions given analytically at ``times`` (s): the ground truth sways, bobs and swings its
+    left leg (its foot leaves the ground and comes back); ``kinfit`` adds a fast wobble of the
+    root and a right knee bend; ``physfit`` is the ground truth's motion."""
+    t = len(times)
+    gt = _rest_motion(t)
+    w = 2 * np.pi * times
+    gt["root_pos"][:, 0] += 0.02 * np.sin(w)
+    gt["root_pos"][:, 2] += 0.01 * (1 - np.cos(2 * w))
+    hip = skeleton.JOINT_NAMES.index("left_hip") - 1
+    pitch = np.stack([0.8 * np.sin(w) ** 2, 0 * w, 0 * w], axis=1)
+    gt["local_quat"][:, hip] = quat_exp(torch.as_tensor(pitch)).numpy()
+    kin = {k: v.copy() for k, v in gt.items()}
+    kin["root_pos"][:, 1] += 0.005 * np.sin(7 * w)
+    knee = skeleton.JOINT_NAMES.index("right_knee") - 1
+    bend = np.stack([0.2 * (1 + np.sin(3 * w)), 0 * w, 0 * w], axis=1)
+    kin["local_quat"][:, knee] = quat_exp(torch.as_tensor(bend)).numpy()
+    return {"gt": gt, "kinfit": kin, "physfit": gt}
+
+
+def _moving_chunk(folder, fps: float, frames: int, stored_residual: bool):
+    folder.mkdir()
+    times = np.arange(frames) / fps
+    m = _moving(times)
+    _write_motion(folder / "ingest.h5", "ingest", m["gt"], "standing", fps=fps)
+    _write_motion(folder / "kinfit.h5", "kinfit", m["kinfit"], "standing", fps=fps)
+    mass = _mass()
+    forces = np.zeros((frames, 8, 3))
+    forces[..., 2] = mass * G / 8 * (1 + 0.3 * np.sin(2 * np.pi * times))[:, None]
+    forces[..., 0] = 0.2 * forces[..., 2] * np.cos(5 * times)[:, None]
+    extra = {"contact/forces": (forces, "N")}
+    if stored_residual:  # of the full rate; must not be used at 25 fps
+        extra["dynamics/root_residual"] = (np.full((frames, 6), 7.0), "N/kg, N m/kg")
+    attrs = {"body_mass_kg": mass}
+    _write_motion(folder / "physfit.h5", "physfit", m["physfit"], "standing", extra, attrs, fps)
+    return folder / "ingest.h5", {s: str(folder / f"{s}.h5") for s in ("kinfit", "physfit")}
+
+
+def test_25_fps_rows_are_the_evaluation_of_the_motion_sampled_at_25_fps(tmp_path):
+    """The 50 fps chunk scored at 25 fps equals a 25 fps chunk built from the same analytic
+    motion (times 0, 1/25, 2/25, ...) scored at its own rate: every metric, estimation and
+    plausibility, at frames 0, 2, 4, ... of the 50 fps chunk."""
+    gt50, st50 = _moving_chunk(tmp_path / "at50", 50.0, 41, stored_residual=True)
+    gt25, st25 = _moving_chunk(tmp_path / "at25", 25.0, 21, stored_residual=False)
+    full = evaluation.evaluate_chunk(gt50, st50, {"extra_fps": [25]})
+    sub = full[full["fps"] == 25].reset_index(drop=True)
+    ref = evaluation.evaluate_chunk(gt25, st25, {"extra_fps": []})
+    assert list(sub["stage"]) == list(ref["stage"]) == ["gt", "kinfit", "physfit"]
+    assert list(sub["frames"]) == list(ref["frames"]) == [21, 21, 21]
+    assert list(sub["residual_forces"]) == list(ref["residual_forces"])
+    numeric = [c for c in ref.columns if ref[c].dtype.kind == "f"]
+    np.testing.assert_allclose(sub[numeric], ref[numeric], rtol=1e-9, atol=1e-12)
+    # not vacuous: the chunk has contact and swing, forces, a CoP, and 25 != 50 fps figures
+    at50 = full[full["fps"] == 50].set_index("stage")
+    ref = ref.set_index("stage")
+    assert 0.2 < ref.loc["gt", "gt_contact_frac"] < 0.9
+    assert ref.loc["physfit", "cop_frames"] > 0 and ref.loc["physfit", "swing_load_frac_bw"] > 0
+    assert ref.loc["kinfit", "e_smooth_mm"] > 1.0
+    assert at50.loc["physfit", "root_residual_N_per_kg"] == pytest.approx(7.0 * math.sqrt(3))
+    assert ref.loc["physfit", "root_residual_N_per_kg"] != pytest.approx(7.0 * math.sqrt(3))
+    for col in ("e_smooth_mm", "foot_vxy_err_mm", "foot_skate_mm"):
+        assert ref.loc["kinfit", col] != pytest.approx(at50.loc["kinfit", col], rel=0.05)
+
+
+def test_per_frame_metrics_at_25_fps_of_known_drift_and_jitter(tmp_path):
+    """The ground truth stands still; each stage moves the whole body along x. Per frame at
+    50 fps and at 25 fps (frames 0, 2, 4, ...), e_smooth and foot_vxy are known exactly."""
+    t, a = 21, 0.004  # 21 frames: 20 steps at 50 fps, 10 at 25 fps; jitter 4 mm
+    gt = _rest_motion(t)
+    _write_motion(tmp_path / "ingest.h5", "ingest", gt, "walking")
+    k = np.arange(t)
+    offsets = {
+        "ik": a * (k % 2),  # 0 a 0 a ...: every 50 fps step 4 mm, gone at 25 fps
+        "smooth": a * (k % 4 >= 2),  # 0 0 a a ...: every 2nd step at 50 fps, all at 25 fps
+        "kinfit": 0.05 * k / 50,  # drift at 0.05 m/s: 1 mm per 50 fps frame, 2 per 25 fps
+    }
+    for stage, dx in offsets.items():
+        m = {key: v.copy() for key, v in gt.items()}
+        m["root_pos"][:, 0] += dx
+        _write_motion(tmp_path / f"{stage}.h5", stage, m, "walking")
+    stages = {s: str(tmp_path / f"{s}.h5") for s in offsets}
+    table = evaluation.evaluate_chunk(tmp_path / "ingest.h5", stages, {"extra_fps": [25]})
+    got = table.set_index(["fps", "stage"])
+    expected = {  # stage: (per-frame value at 50 fps, at 25 fps), mm
+        "ik": (4.0, 0.0),
+        "smooth": (2.0, 4.0),
+        "kinfit": (1.0, 2.0),
+    }
+    for stage, (v50, v25) in expected.items():
+        for fps, v in ((50.0, v50), (25.0, v25)):
+            row = got.loc[(fps, stage)]
+            assert row["e_smooth_mm"] == pytest.approx(v, abs=1e-6), (stage, fps)
+            assert row["foot_vxy_err_mm"] == pytest.approx(v, abs=1e-6), (stage, fps)
+            assert row["foot_skate_mm"] == pytest.approx(v, abs=1e-6), (stage, fps)
+            assert row["mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert got.loc[(50.0, "ik"), "root_err_mm"] == pytest.approx(4.0 * 10 / 21)
+    assert got.loc[(25.0, "ik"), "root_err_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert got.loc[(25.0, "gt"), "frames"] == 11

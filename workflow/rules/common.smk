@@ -1,14 +1,17 @@
 # Input functions over the sample sheets, config validation, shared wildcard constraints.
 import sys
 
-from physmotion.config import ConfigError, load_schema, validate_config
+from physmotion.config import ConfigError, evaluation_rates, load_schema, validate_config
 from physmotion.dag import build_chunk_table, enabled_datasets
 from physmotion.detections import noise_params
 from physmotion.errors import InputError
+from physmotion.synthesis.settings import workflow_train_config
 
 try:
     validate_config(config, load_schema(os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml")))
     noise_params(config["keypoints"]["preset"], config["keypoints"].get("noise", {}))
+    evaluation_rates(config["fps"], config["evaluate"].get("extra_fps"))
+    SYNTHESIS_TRAIN = workflow_train_config(config.get("synthesis") or {})  # synthesis.train
     CHUNKS = build_chunk_table(config)
 except InputError as exc:  # a one-line message naming the file/key and the fix
     sys.exit(f"physmotion: {exc}")

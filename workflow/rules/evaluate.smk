@@ -6,7 +6,8 @@ EVALUATED_STAGES = ["ik", "smooth", "kinfit", "physfit", *ABLATIONS]
 
 rule evaluate:
     """Estimation metrics of every motion-bearing stage of one chunk against ground truth, and
-    the physical plausibility of each stage and of the ground truth (row `gt`)."""
+    the physical plausibility of each stage and of the ground truth (row `gt`), at the working
+    fps and at every rate of evaluate.extra_fps (25 fps: every 2nd frame; column `fps`)."""
     input:
         gt=CHUNK_DIR + "/ingest.h5",
         stages=expand(CHUNK_DIR + "/{stage}.h5", stage=EVALUATED_STAGES, allow_missing=True),
@@ -24,8 +25,8 @@ rule evaluate:
 
 
 rule estimation_tables:
-    """Per-dataset tables: every metric per stage, per split and action, frame-weighted; the
-    physics plausibility tables after the estimation ones."""
+    """Per-dataset tables: every metric per stage, per split, action and fps, frame-weighted;
+    the physics plausibility tables after the estimation ones."""
     input:
         dataset_chunk_outputs("metrics.tsv"),
     output:

@@ -227,6 +227,11 @@ properties:
       best_forces_max_height_m: {type: number, minimum: 0, default: 0.1, description: "stages without forces: contact points at most this high above the ground may push in the best non-negative forces of the root residual (m)"}
       friction_mu: {type: number, exclusiveMinimum: 0, default: 1.0, description: friction coefficient of the best forces' friction pyramid and of the friction-cone check}
       allow_missing_stages: {type: boolean, default: false, description: "false: a chunk lacking a stage's metrics row stops the per-dataset tables with a message naming it; true: the tables list it as missing (means over the chunks that have it)"}
+      extra_fps:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        default: [25]
+        description: "frame rates every chunk is also evaluated at, besides the working fps (rows and tables per rate): each must be fps / k for an integer k (every k-th frame of estimate and ground truth, frames 0, k, 2k, ...; checked at startup); [] for the working fps only"
 
   render:
     type: object
@@ -254,3 +259,44 @@ properties:
       enabled: {type: boolean, default: true, description: "export every chunk as part of `rule all`"}
       rotation_order: {type: string, enum: [ZXY, ZYX, XYZ, XZY, YXZ, YZX], default: ZXY, description: "BVH rotation channel order (ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)"}
       length_unit: {type: string, enum: [m, cm], default: m, description: "BVH length unit: m opens at true size with Blender's default import (scale 1.0); cm needs scale 0.01 there"}
+
+  synthesis:
+    type: object
+    additionalProperties: false
+    description: motion synthesis with DLow (paper 3.4 and 4.3, Table 5; physmotion.synthesis, docs/synthesis.md "Workflow")
+    properties:
+      enabled: {type: boolean, default: true, description: "run the synthesis rules as part of `rule all`"}
+      datasets:
+        type: array
+        items: {type: string}
+        minItems: 1
+        default: [cmu]
+        description: "datasets whose chunks give the windows (train chunks from each source, val chunks from the ground truth; split by the sheet's `synth_split`, else `split`); motion-capture datasets only. If all are disabled: every enabled dataset, with a warning"
+      sources:
+        type: array
+        items: {type: string, pattern: "^[A-Za-z0-9_]+$"}
+        minItems: 1
+        uniqueItems: true
+        default: [gt, kinfit, physfit]
+        description: "training sources, one DLow each: gt (ingest.h5, the oracle) or a motion stage (ik, smooth, kinfit, physfit, an ablation); checked at start-up"
+      history: {type: integer, minimum: 1, default: 25, description: "history frames of a window (25 = 0.5 s at 50 fps, DLow protocol); the dataset, the training and the evaluation all use it"}
+      future: {type: integer, minimum: 1, default: 100, description: "future frames of a window (100 = 2 s at 50 fps)"}
+      train_stride: {type: integer, minimum: 1, default: 5, description: "frames between the starts of consecutive train windows"}
+      val_stride: {type: integer, minimum: 1, default: 25, description: "frames between the starts of consecutive val windows"}
+      seeds:
+        type: array
+        items: {type: integer, minimum: 0}
+        minItems: 1
+        uniqueItems: true
+        default: [0]
+        description: "one cVAE + DLow training per seed (weights, data order, noise); the table gives mean ± sample std over the seeds"
+      samples: {type: integer, minimum: 2, default: 10, description: "sampled futures per history: DLow's nk (its number of latent maps) and K of the metrics"}
+      threshold: {type: number, exclusiveMinimum: 0, default: 0.5, description: "multimodal ground truth: the futures of the val windows whose last history pose lies closer than this to the window's (m)"}
+      plot_windows: {type: integer, minimum: 1, default: 3, description: "val windows drawn in each sampled-futures plot"}
+      train:
+        type: object
+        default: {schedule: default, device: cpu}
+        description: "training settings: a schedule plus overrides of any key of physmotion.synthesis.settings.TrainConfig (docs/synthesis.md \"Settings\"; unknown keys and bad values stop the run at start-up, naming synthesis.train.<key>); history, future and nk come from synthesis.history, future, samples"
+        properties:
+          schedule: {enum: [default, paper], default: default, description: "default: a short schedule of DLow's models (minutes per model on one CPU thread); paper: DLow's published Human3.6M schedule (500 + 500 epochs of 5000 windows; for a GPU)"}
+          device: {enum: [cpu, cuda, auto], default: auto, description: "where to train: cpu, cuda, or auto (CUDA where available)"}
