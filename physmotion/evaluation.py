@@ -145,9 +145,11 @@ def stage_plausibility(
 
 
 def evaluate_chunk(
-    gt_path: str | os.PathLike,
+    gt_path: str | os.PathLike | None,
     stage_paths: Mapping[str, str],
     options: Mapping[str, Any] | None = None,
+    *,
+    ground_z: float | None = None,
 ) -> pd.DataFrame:
     """Per evaluated frame rate (the working fps, then ``extra_fps``), one row per stage (the
     ``gt`` row first): sequence metadata, frames and fps (of that rate), every estimation
@@ -158,18 +160,28 @@ def evaluate_chunk(
     sampled at that rate from frame 0 (GT contact labels, velocities, finite differences and
     best forces at that rate; per-frame metrics per frame of that rate).
 
+    Without ground truth (``gt_path`` None: a dataset of video or detections only) there is no
+    ``gt`` row, the estimation metrics are NaN, and the plausibility metrics that need the
+    ground truth's contact states (``swing_load_frac_bw``, ``cop_inside_support_frac``) are NaN;
+    foot skate then uses each stage's *own* contact labels (the same height and speed test on
+    its own contact points), and ``gt_contact_frac`` is the fraction of those.
+
     Args:
-        gt_path: the chunk's ``ingest.h5``.
+        gt_path: the chunk's ``ingest.h5``, or None.
         stage_paths: stage name -> artifact path, in table order.
         options: the ``evaluate:`` config section (EVALUATE_DEFAULTS for missing keys;
             ``extra_fps``: the rates besides the working fps, default
             physmotion.config.EVALUATE_EXTRA_FPS).
+        ground_z: the ground height; None: the ground truth's (``ground_offset_m`` of its
+            ingest), or 0 without ground truth.
     """
+    if gt_path is None:
+        return _evaluate_without_ground_truth(stage_paths, options, ground_z or 0.0)
     opts = _options(options)
     gt = Artifact(gt_path)
     rates = evaluation_rates(gt.fps, (options or {}).get("extra_fps"))
     gt_joints_full = gt.read("joints")
-    ground_z = _ground_z(gt)
+    ground_z = _ground_z(gt) if ground_z is None else ground_z
     score_cop = str(gt.attrs.get("action", "")) in COP_ACTIONS
     meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
     stages: dict[str, tuple[Artifact, np.ndarray]] = {}
@@ -201,6 +213,43 @@ def evaluate_chunk(
             row = {**meta, "stage": stage, "frames": gt_joints.shape[0], "fps": rate}
             row.update(estimation_metrics(joints[::step], gt_joints))
             row.update(stage_plausibility(art, labels, opts, **common, step=step))
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _evaluate_without_ground_truth(
+    stage_paths: Mapping[str, str], options: Mapping[str, Any] | None, ground_z: float
+) -> pd.DataFrame:
+    """``evaluate_chunk`` for a chunk without ground truth: plausibility only, each stage
+    judged on its own contact states."""
+    if not stage_paths:
+        raise ValueError("evaluate_chunk: no ground truth and no stage to evaluate")
+    opts = _options(options)
+    arts = {stage: Artifact(path) for stage, path in stage_paths.items()}
+    first = next(iter(arts.values()))
+    frames = {a.read("joints").shape[0] for a in arts.values()}
+    fps_set = {a.fps for a in arts.values()}
+    if len(frames) != 1 or len(fps_set) != 1:
+        raise ArtifactError(
+            "stages of one chunk differ in frames or fps: "
+            + ", ".join(
+                f"{a.path} ({a.read('joints').shape[0]} at {a.fps:g})" for a in arts.values()
+            )
+        )
+    rates = evaluation_rates(first.fps, (options or {}).get("extra_fps"))
+    meta = {k: first.attrs.get(k, "") for k in METADATA_KEYS}
+    nan = float("nan")
+    rows = []
+    for rate, step in rates:
+        for stage, art in arts.items():
+            points = pl.contact_points_from_motion(**_motion(art, step))
+            own = pl.gt_contact_labels(
+                points, rate, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
+            )
+            row = {**meta, "stage": stage, "frames": points.shape[0], "fps": rate}
+            row.update(dict.fromkeys(METRIC_NAMES, nan))
+            row.update(stage_plausibility(art, own, opts, ground_z=ground_z, step=step))
+            row.update(swing_load_frac_bw=nan, cop_inside_support_frac=nan, cop_frames=0.0)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -441,6 +490,12 @@ def estimation_markdown(summary: pd.DataFrame, dataset: str, fps: float) -> str:
             f"constant velocity error gives {round(fps / rates[-1])} times the {fps:g} fps value "
             f"per frame at {rates[-1]:g} fps (about what the fits show), noise independent from "
             "frame to frame about the same value.",
+        ]
+    if rows.empty:
+        lines += [
+            "",
+            "No ground truth in this dataset: the estimation metrics are n/a; the physics "
+            "plausibility tables below judge each stage on its own contact states.",
         ]
     for split, action, rate, t in _sections(rows):
         lines += ["", _heading(split, action, rate), ""]

@@ -8,7 +8,8 @@ from physmotion.workflow import run_stage
 def main(snakemake, log):
     opts = snakemake.params.options
     stages = dict(zip(opts["stages"], snakemake.input.stages, strict=True))
-    table = evaluate_chunk(snakemake.input.gt, stages, opts.get("evaluate"))
+    gt = snakemake.input.gt or None  # none: a dataset without ground truth
+    table = evaluate_chunk(gt, stages, opts.get("evaluate"))
     for _, row in table.iterrows():  # the gt row has no estimation metrics (nan)
         log.info(
             "%s at %g fps: MPJPE %.1f mm, root %.1f mm, e_smooth %.2f mm; root residual %.3f "

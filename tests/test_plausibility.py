@@ -18,6 +18,7 @@ import torch
 from physmotion import evaluation, kinematics, skeleton
 from physmotion import plausibility as pl
 from physmotion.io.artifacts import motion_datasets, write_artifact
+from physmotion.metrics import METRIC_NAMES
 from physmotion.rotations import quat_exp, quat_mul, quat_rotate
 
 G = pl.GRAVITY
@@ -628,3 +629,46 @@ def test_per_frame_metrics_at_25_fps_of_known_drift_and_jitter(tmp_path):
     assert got.loc[(50.0, "ik"), "root_err_mm"] == pytest.approx(4.0 * 10 / 21)
     assert got.loc[(25.0, "ik"), "root_err_mm"] == pytest.approx(0.0, abs=1e-9)
     assert got.loc[(25.0, "gt"), "frames"] == 11
+
+
+def test_a_chunk_without_ground_truth_gets_the_plausibility_metrics_only(tmp_path):
+    """No ground truth: no gt row, NaN estimation metrics, NaN swing load and CoP; each stage
+    is judged on its own contact labels. The physfit stage's motion *is* the ground truth of
+    the helper chunk, so its own labels equal the ground truth's and every label-based figure
+    must equal the with-ground-truth evaluation's; label-free figures agree for every stage."""
+    gt_path, stages = _chunk(tmp_path, action="standing")
+    opts = {"extra_fps": [25]}
+    with_gt = evaluation.evaluate_chunk(gt_path, stages, opts).set_index(["stage", "fps"])
+    alone = evaluation.evaluate_chunk(None, stages, opts).set_index(["stage", "fps"])
+    assert set(alone.index) == {(s, r) for s in stages for r in (50.0, 25.0)}
+    assert alone[list(METRIC_NAMES)].isna().all().all()
+    assert alone["swing_load_frac_bw"].isna().all()
+    assert alone["cop_inside_support_frac"].isna().all() and (alone["cop_frames"] == 0).all()
+    label_free = [
+        "root_residual_N_per_kg",
+        "penetration_mm",
+        "penetration_max_mm",
+        "penetration_frac",
+        "friction_violation_frac",
+    ]
+    for key in alone.index:
+        for col in label_free:
+            a, b = alone.loc[key, col], with_gt.loc[key, col]
+            assert (np.isnan(a) and np.isnan(b)) or a == pytest.approx(b, abs=1e-9), (key, col)
+    for rate in (50.0, 25.0):
+        for col in ("foot_skate_mm", "gt_contact_frac"):
+            assert alone.loc[("physfit", rate), col] == pytest.approx(
+                with_gt.loc[("physfit", rate), col], abs=1e-12
+            )
+    # the sinking, sliding kinfit: below ground everywhere, so in contact by its own labels,
+    # sliding 1 mm per frame (2 mm per frame at 25 fps)
+    assert alone.loc[("kinfit", 50.0), "gt_contact_frac"] == 1.0
+    assert alone.loc[("kinfit", 50.0), "foot_skate_mm"] == pytest.approx(1.0, abs=1e-6)
+    assert alone.loc[("kinfit", 25.0), "foot_skate_mm"] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_the_tables_of_a_dataset_without_ground_truth_say_so(tmp_path):
+    _, stages = _chunk(tmp_path)
+    summary = evaluation.summarize(evaluation.evaluate_chunk(None, stages, {"extra_fps": []}))
+    text = evaluation.estimation_markdown(summary, "video", 50.0)
+    assert "No ground truth" in text and "| kinfit |" not in text

@@ -29,6 +29,15 @@ wildcard_constraints:
     chunk="c[0-9]+",
 
 
+# Dataset formats whose ingest.h5 is measured motion (ground truth). Chunks of other formats
+# (video, detections) get the plausibility metrics only and cannot feed synthesis.
+GROUND_TRUTH_FORMATS = ("bvh",)
+
+
+def has_ground_truth(dataset):
+    return config["datasets"][dataset]["format"] in GROUND_TRUTH_FORMATS
+
+
 def chunk_row(wc):
     return CHUNKS.loc[(wc.dataset, wc.subject, wc.sequence, wc.chunk)]
 

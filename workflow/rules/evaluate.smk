@@ -9,7 +9,8 @@ rule evaluate:
     the physical plausibility of each stage and of the ground truth (row `gt`), at the working
     fps and at every rate of evaluate.extra_fps (25 fps: every 2nd frame; column `fps`)."""
     input:
-        gt=CHUNK_DIR + "/ingest.h5",
+        # no ground truth (video, detections): plausibility metrics only
+        gt=lambda wc: CHUNK_DIR.format(**wc) + "/ingest.h5" if has_ground_truth(wc.dataset) else [],
         stages=expand(CHUNK_DIR + "/{stage}.h5", stage=EVALUATED_STAGES, allow_missing=True),
     output:
         CHUNK_DIR + "/metrics.tsv",

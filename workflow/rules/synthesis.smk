@@ -15,9 +15,8 @@ SYNTHESIS_THRESHOLD = float(SYNTHESIS.get("threshold", 0.5))
 SYN_DIR = R + "/synthesis"
 SYN_LOG = R + "/logs/synthesis"
 SYN_BENCH = R + "/benchmarks/synthesis"
-# Dataset formats whose ingest.h5 is measured motion (ground truth): only these can train and
-# evaluate synthesis (a video dataset has no ground-truth val motion).
-GROUND_TRUTH_FORMATS = ("bvh",)
+# Only datasets with ground truth (GROUND_TRUTH_FORMATS, common.smk) can train and evaluate
+# synthesis (a video dataset has no ground-truth val motion).
 
 
 wildcard_constraints:
