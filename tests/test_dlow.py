@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -98,14 +99,45 @@ def test_decode_many_matches_one_decode_per_sample():
 def test_decoder_starts_from_the_last_history_frame():
     torch.manual_seed(0)
     x = torch.randn(3, H, D)
-    for residual in (False, True):
-        cvae = CVAE(D, D, nz=4, horizon=F, nh_rnn=8, nh_mlp=(8,), residual=residual)
+    last = x[:, -1:].expand(-1, F, -1)
+    expected = {"absolute": torch.zeros(3, F, D), "residual": last, "offset": last}
+    for output in settings.DECODER_OUTPUTS:
+        cvae = CVAE(D, D, nz=4, horizon=F, nh_rnn=8, nh_mlp=(8,), output=output)
         with torch.no_grad():  # a zero output layer: the frame itself (0) or no change
             cvae.d_out.weight.zero_()
             cvae.d_out.bias.zero_()
-        y = cvae.decode(x, torch.randn(3, 4))
-        expected = x[:, -1:].expand(-1, F, -1) if residual else torch.zeros(3, F, D)
-        torch.testing.assert_close(y, expected)
+        torch.testing.assert_close(cvae.decode(x, torch.randn(3, 4)), expected[output])
+
+
+def test_offset_decoder_adds_each_output_to_the_last_history_frame_without_accumulating():
+    torch.manual_seed(0)
+    x = torch.randn(3, H, D)
+    bias = torch.linspace(-0.5, 0.5, D)
+    steps = torch.arange(1, F + 1, dtype=torch.float32)[None, :, None]
+    for output, expected in (
+        ("offset", x[:, -1:] + bias),  # y_t = x_H + out_t, the same offset every frame
+        ("residual", x[:, -1:] + steps * bias),  # y_t = y_(t-1) + out_t accumulates
+        ("absolute", bias.expand(3, F, D)),  # y_t = out_t
+    ):
+        cvae = CVAE(D, D, nz=4, horizon=F, nh_rnn=8, nh_mlp=(8,), output=output)
+        with torch.no_grad():  # a constant network output: the bias
+            cvae.d_out.weight.zero_()
+            cvae.d_out.bias.copy_(bias)
+        torch.testing.assert_close(cvae.decode(x, torch.randn(3, 4)), expected.expand(3, F, D))
+
+
+def test_decoder_output_and_the_older_residual_switch():
+    assert CVAE(D, D).output == "absolute"  # DLow's decoder
+    assert CVAE(D, D, residual=False).output == "absolute"
+    assert CVAE(D, D, residual=True).output == "residual" and CVAE(D, D, residual=True).residual
+    assert CVAE(D, D, residual=True, output="residual").output == "residual"
+    offset = CVAE(D, D, output="offset")
+    assert not offset.residual and offset.constructor_args["output"] == "offset"
+    assert CVAE(**offset.constructor_args).output == "offset"
+    with pytest.raises(ValueError, match="contradicts"):
+        CVAE(D, D, residual=True, output="offset")
+    with pytest.raises(ValueError, match="output"):
+        CVAE(D, D, output="delta")
 
 
 def test_cvae_needs_equal_history_and_future_features():
@@ -204,6 +236,25 @@ def test_schedules_and_config_validation():
         settings.resolve_train_config({"device": "tpu"})
     with pytest.raises(InputError, match="schedule"):
         settings.resolve_train_config({"schedule": "long"})
+
+
+def test_decoder_output_config_and_the_older_residual_key(tmp_path):
+    assert settings.default_schedule().cvae_output == "absolute"
+    for given, output in (
+        ({"decoder_output": "offset"}, "offset"),
+        ({"residual": True}, "residual"),  # the older key
+        ({"residual": True, "decoder_output": "residual"}, "residual"),
+        ({"residual": False, "decoder_output": "offset"}, "offset"),
+    ):
+        assert settings.resolve_train_config(given).cvae_output == output
+    with pytest.raises(InputError, match=r"dlow_train\.decoder_output"):
+        settings.resolve_train_config({"decoder_output": "delta"})
+    with pytest.raises(InputError, match=r"dlow_train\.residual.*contradicts"):
+        settings.resolve_train_config({"residual": True, "decoder_output": "offset"})
+    windows = sinusoid_windows(8)
+    cfg = dataclasses.replace(TINY, decoder_output="offset")
+    run = tr.train_cvae(windows, cfg, tmp_path, seed=0, progress=False, stop_after=1)
+    assert run["model"].output == "offset"
 
 
 def test_the_workflow_section_sets_window_lengths_and_samples_once():
@@ -343,3 +394,22 @@ def test_save_load_round_trip(tmp_path):
         tr.load_models(tmp_path / "junk.pt")
     with pytest.raises(InputError, match="not found"):
         tr.load_models(tmp_path / "missing.pt")
+
+
+def test_models_saved_with_the_older_residual_argument_still_load(tmp_path):
+    for residual, output in ((False, "absolute"), (True, "residual")):
+        torch.manual_seed(3)
+        cvae = CVAE(D, D, nz=4, horizon=F, nh_rnn=8, nh_mlp=(8,), output=output).eval()
+        path = tmp_path / f"old_{residual}.pt"
+        tr.save_models(path, cvae, None)
+        state = torch.load(path, weights_only=True)  # rewrite the args as older files have them
+        args = json.loads(state["cvae"]["args"])
+        del args["output"]
+        state["cvae"]["args"] = json.dumps({**args, "residual": residual})
+        torch.save(state, path)
+        loaded = tr.load_models(path).cvae
+        assert loaded.output == output
+        history = torch.as_tensor(sinusoid_windows(2)[:, :H])
+        z = torch.randn(2, 4)
+        with torch.no_grad():
+            torch.testing.assert_close(loaded.decode(history, z), cvae.decode(history, z))

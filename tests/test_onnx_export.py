@@ -78,6 +78,20 @@ def test_decoder_graph_matches_torch(models, tmp_path):
         OnnxDLow(path)  # the decoder graph is not a DLow sampler
 
 
+@pytest.mark.parametrize("output", ["offset", "residual"])
+def test_dlow_graph_matches_torch_for_the_other_decoder_outputs(output, tmp_path):
+    torch.manual_seed(1)
+    cvae = CVAE(D, D, nz=NZ, horizon=F, nh_rnn=8, nh_mlp=(8,), output=output).eval()
+    sampler = DLowSampler(D, nz=NZ, nk=NK, nh_rnn=8, nh_mlp=(16,)).eval()
+    path = export_dlow_onnx(cvae, sampler, tmp_path / "dlow.onnx", history_frames=H)
+    model = OnnxDLow(path)
+    assert model.meta["cvae"]["output"] == output
+    history = _windows(3, seed=6)[:, :H]
+    np.testing.assert_allclose(
+        model.sample(history, seed=4), tr.sample_dlow(cvae, sampler, history, seed=4), atol=1e-4
+    )
+
+
 def test_runtime_rejects_wrong_history_shape(dlow_onnx):
     with pytest.raises(InputError, match=rf"expects \(N, {H}, {D}\)"):
         OnnxDLow(dlow_onnx).sample(np.zeros((2, H + 1, D), np.float32), seed=0)

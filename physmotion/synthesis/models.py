@@ -23,9 +23,25 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from physmotion.synthesis.settings import DECODER_OUTPUTS
+
 KL_VARIANCE_FLOOR = 1e-12
 """Floor of ``A^2`` inside the sampler's KL logarithm, so a map coefficient at exactly zero
 gives a large finite loss instead of ``inf``/NaN gradients (DLow has no floor)."""
+
+
+def resolve_decoder_output(output: str | None, residual: bool | None = None) -> str:
+    """The decoder output mode of ``output`` and the older ``residual`` switch (true =
+    ``"residual"``, false = ``"absolute"``); neither given: ``"absolute"``. ValueError for an
+    unknown mode or for the two contradicting each other."""
+    legacy = None if residual is None else ("residual" if residual else "absolute")
+    if output is None:
+        return legacy or "absolute"
+    if output not in DECODER_OUTPUTS:
+        raise ValueError(f"CVAE: output {output!r} not one of {', '.join(DECODER_OUTPUTS)}")
+    if legacy is not None and legacy != output:
+        raise ValueError(f"CVAE: residual={residual} contradicts output={output!r}")
+    return output
 
 
 class MLP(nn.Module):
@@ -65,8 +81,14 @@ class CVAE(nn.Module):
         horizon: future frames ``F`` the decoder produces.
         nh_rnn: GRU width of the encoders and the decoder.
         nh_mlp: widths of the tanh MLPs (encoder head, decoder output, decoder start state).
-        residual: if true the decoder predicts the change from the previous frame; DLow's
-            published decoder predicts the frame itself (false).
+        output: what the decoder's network output ``out_t`` is (:data:`DECODER_OUTPUTS`):
+            ``"absolute"`` the frame itself, ``y_t = out_t`` (DLow's published decoder);
+            ``"residual"`` the change from the previous frame, ``y_t = y_{t-1} + out_t``
+            (accumulates); ``"offset"`` the offset from the last history frame,
+            ``y_t = x[:, -1] + out_t`` (the copy built in, no accumulation).
+        residual: the older switch, kept for saved models and configs: true means
+            ``output="residual"``, false ``output="absolute"``; ``None`` (default) defers to
+            ``output``. A value that contradicts an explicit ``output`` raises ValueError.
     """
 
     def __init__(
@@ -77,14 +99,15 @@ class CVAE(nn.Module):
         horizon: int = 100,
         nh_rnn: int = 128,
         nh_mlp: Sequence[int] = (300, 200),
-        residual: bool = False,
+        residual: bool | None = None,
+        output: str | None = None,
     ):
         super().__init__()
         if nx != ny:
             raise ValueError(f"CVAE: nx ({nx}) must equal ny ({ny}): decoding starts at x[:, -1]")
         self.nx, self.ny, self.nz, self.horizon = int(nx), int(ny), int(nz), int(horizon)
         self.nh_rnn, self.nh_mlp = int(nh_rnn), tuple(int(w) for w in nh_mlp)
-        self.residual = bool(residual)
+        self.output = resolve_decoder_output(output, residual)
         # encoders
         self.x_rnn = nn.GRU(nx, nh_rnn, batch_first=True)
         self.e_rnn = nn.GRU(ny, nh_rnn, batch_first=True)
@@ -107,8 +130,13 @@ class CVAE(nn.Module):
             "horizon": self.horizon,
             "nh_rnn": self.nh_rnn,
             "nh_mlp": list(self.nh_mlp),
-            "residual": self.residual,
+            "output": self.output,
         }
+
+    @property
+    def residual(self) -> bool:
+        """Whether the decoder accumulates changes (``output == "residual"``)."""
+        return self.output == "residual"
 
     def encode_history(self, x: Tensor) -> Tensor:
         """``(N, nh_rnn)``: the history encoder's last state."""
@@ -124,12 +152,17 @@ class CVAE(nn.Module):
         """Future ``(N, F, ny)`` for history ``x`` (N, H, nx) and latent ``z`` (N, nz)."""
         h_x = self.encode_history(x)
         h = self.d_start(h_x)
-        prev = x[:, -1]
+        last = prev = x[:, -1]
         frames = []
         for _ in range(self.horizon):  # autoregressive: each frame feeds the next
             h = self.d_rnn(torch.cat((h_x, z, prev), dim=1), h)
             out = self.d_out(self.d_mlp(h))
-            prev = prev + out if self.residual else out
+            if self.output == "residual":
+                prev = prev + out
+            elif self.output == "offset":
+                prev = last + out
+            else:
+                prev = out
             frames.append(prev)
         return torch.stack(frames, dim=1)
 

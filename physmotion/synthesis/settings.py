@@ -15,6 +15,11 @@ from typing import Any
 
 from physmotion.errors import InputError, check_values, reject_unknown_keys
 
+DECODER_OUTPUTS = ("absolute", "residual", "offset")
+"""``TrainConfig.decoder_output`` values (physmotion.synthesis.models.CVAE's ``output``): the
+decoder's network output per future frame is the frame itself, the change from the previous
+frame, or the offset from the last history frame."""
+
 DEVICES = ("auto", "cpu", "cuda")
 """``TrainConfig.device`` values: ``auto`` picks CUDA where available."""
 
@@ -31,7 +36,8 @@ class TrainConfig:
     nz: int = 128
     nh_rnn: int = 128
     vae_nh_mlp: tuple[int, ...] = (300, 200)
-    residual: bool = False
+    decoder_output: str = "absolute"  # DECODER_OUTPUTS; "residual" also by residual=True
+    residual: bool = False  # the older switch: true = decoder_output "residual"
     vae_epochs: int = 500
     vae_epochs_fix: int = 100
     vae_lr: float = 1e-3
@@ -51,6 +57,12 @@ class TrainConfig:
     lambda_kl: float = 1.0
     lambda_j: float = 25.0
     lambda_recon: float = 2.0
+
+    @property
+    def cvae_output(self) -> str:
+        """The cVAE decoder's output mode: ``"residual"`` where the older ``residual`` switch
+        is on, else ``decoder_output``."""
+        return "residual" if self.residual else self.decoder_output
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready settings (tuples as lists)."""
@@ -133,9 +145,15 @@ def resolve_train_config(cfg: Mapping[str, Any], section: str = "dlow_train") ->
         "vae_nh_mlp": lambda v: len(v) > 0 and all(_is_int(w) and w > 0 for w in v),
         "dlow_nh_mlp": lambda v: len(v) > 0 and all(_is_int(w) and w > 0 for w in v),
         "residual": lambda v: isinstance(v, bool),
+        "decoder_output": lambda v: v in DECODER_OUTPUTS,
         "device": lambda v: v in DEVICES,
     }
     check_values(merged, checks, section)
+    if merged["residual"] and cfg.get("decoder_output", "residual") != "residual":
+        raise InputError(
+            f"config {section}.residual: true contradicts {section}.decoder_output "
+            f"{merged['decoder_output']!r} (residual: true is decoder_output: residual)"
+        )
     for key in ("vae_nh_mlp", "dlow_nh_mlp"):
         merged[key] = tuple(int(w) for w in merged[key])
     for key in (*_POSITIVE_FLOATS, *_NONNEGATIVE_FLOATS):

@@ -256,7 +256,8 @@ def train_cvae(
     device = resolve_device(cfg.device)
     torch.manual_seed(seed)  # the initial weights
     d = train_windows.shape[2]
-    model = CVAE(d, d, cfg.nz, cfg.future, cfg.nh_rnn, cfg.vae_nh_mlp, cfg.residual).to(device)
+    sizes = (cfg.nz, cfg.future, cfg.nh_rnn, cfg.vae_nh_mlp)
+    model = CVAE(d, d, *sizes, output=cfg.cvae_output).to(device)
     fingerprint = {"config": cfg.as_dict(), "seed": seed, "data": _digest([train_windows])}
     ckpt = Path(checkpoint_dir) / "cvae_checkpoint.pt"
     run = _open_run(
