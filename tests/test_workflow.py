@@ -163,6 +163,19 @@ def test_changing_the_noise_seed_reruns_exactly_keypoints_and_downstream(tiny_ru
         assert counts.get(rule) == 2, (rule, counts)
 
 
+def test_a_new_evaluation_rate_reruns_the_evaluation_but_not_the_plots(tiny_run):
+    tmp, _ = tiny_run
+    overlay = _overlay(tmp, seed=0, sheet_rows=ROWS, name="rates.yaml")
+    cfg = yaml.safe_load(overlay.read_text())
+    cfg["evaluate"] = {"extra_fps": [25, 10]}
+    overlay.write_text(yaml.safe_dump(cfg))
+    proc = _snakemake(tmp, "--configfile", str(overlay), "--dry-run")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    counts = _job_counts(proc.stdout + proc.stderr)
+    assert counts.get("evaluate") == 3, counts
+    assert "plots" not in counts and "kinfit" not in counts, counts
+
+
 def test_bad_sheet_row_stops_before_any_job(tmp_path):
     rows = [*ROWS, "s03\t03_01\twalking\tnowhere/03_01.bvh\tval\tdaz\n"]
     overlay = _overlay(tmp_path, seed=0, sheet_rows=rows)

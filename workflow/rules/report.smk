@@ -53,7 +53,11 @@ rule plots:
     benchmark:
         BENCH_DIR + "/plots.tsv"
     params:
-        options=lambda wc: {**chunk_meta(wc), "evaluate": config["evaluate"]},
+        # only the contact-label thresholds: another evaluate key must not rerun the plots
+        options=lambda wc: {
+            **chunk_meta(wc),
+            "evaluate": {k: v for k, v in config["evaluate"].items() if k.startswith("contact_")},
+        },
     threads: 1
     script:
         "../../scripts/plots.py"
