@@ -18,8 +18,10 @@ dependencies:
       - h5py==3.16.0
       - matplotlib==3.11.2
       - imageio-ffmpeg==0.8.2
-      - opencv-contrib-python-headless==5.1.0.95
-      - onnx==1.23.2
+      - opencv-contrib-python==5.1.0.95
+      - mediapipe==0.10.14
+      - protobuf==4.25.9
+      - onnx==1.22.0
       - onnxruntime==1.32.0
       - tqdm==4.70.1
       - pyyaml==6.0.3

@@ -118,3 +118,19 @@ def resample_motion(
         resample_quaternions(root_quat, src_fps, dst_fps, lowpass_hz),
         resample_quaternions(local_quat, src_fps, dst_fps, lowpass_hz),
     )
+
+
+def resample_linear(values: np.ndarray, src_times: np.ndarray, dst_times: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (N, ...) ``values`` sampled at increasing ``src_times`` onto
+    ``dst_times`` (clamped to the source span; no extrapolation). A NaN in either neighbour
+    gives NaN, except at a time that falls on a source sample, which takes that sample. For
+    noisy detections, where the cubic spline of :func:`resample_signal` would overshoot."""
+    values = np.asarray(values, dtype=np.float64)
+    idx = np.clip(np.searchsorted(src_times, dst_times, side="right") - 1, 0, len(src_times) - 1)
+    nxt = np.minimum(idx + 1, len(src_times) - 1)
+    span = np.where(nxt > idx, src_times[nxt] - src_times[idx], 1.0)
+    w = np.clip((dst_times - src_times[idx]) / span, 0.0, 1.0)
+    w = w.reshape((-1,) + (1,) * (values.ndim - 1))
+    exact = w == 0.0  # on a source frame: its value alone (a NaN neighbour does not matter)
+    mixed = (1.0 - w) * values[idx] + w * values[nxt]
+    return np.where(exact, values[idx], mixed)
