@@ -22,6 +22,7 @@ include: "workflow/rules/physfit.smk"
 include: "workflow/rules/evaluate.smk"  # after physfit (its ablations)
 include: "workflow/rules/report.smk"
 include: "workflow/rules/synthesis.smk"  # after evaluate (its motion stages)
+include: "workflow/rules/video.smk"
 
 
 rule all:
@@ -38,5 +39,6 @@ rule all:
         all_chunk_renders(),
         all_chunk_exports(),
         all_synthesis_outputs(),
+        all_reference_tables(),
         SHAPE_SPACE,
         POSE_PRIOR,

@@ -21,12 +21,21 @@ def enabled_datasets(config: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
     return {n: d for n, d in config["datasets"].items() if d.get("enabled", True)}
 
 
+def fitted_datasets(config: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
+    """The enabled datasets whose chunks are fitted (not ``fit: false``, priors only)."""
+    return {n: d for n, d in enabled_datasets(config).items() if d.get("fit", True)}
+
+
 def sequence_frames(path: str, fmt: str, options: Mapping[str, Any], fps: float) -> int:
     """Number of frames the ingest stage will produce for one sequence at ``fps``."""
     if fmt == "bvh":
         from physmotion.ingest import sequence_frame_count
 
         return sequence_frame_count(path, options, fps)
+    if fmt == "video":
+        from physmotion.video_keypoints import video_frame_count
+
+        return video_frame_count(path, fps)
     raise InputError(f"dataset format '{fmt}' is not supported")
 
 
@@ -42,7 +51,10 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
     for name, ds in enabled_datasets(config).items():
         sheet = read_sheet(ds["sheet"], ds["root"])
         for _, seq in sheet.iterrows():
-            options = dataset_skeleton_options(ds, seq.get("skeleton") or None)
+            if ds["format"] == "video":
+                options = {}
+            else:
+                options = dataset_skeleton_options(ds, seq.get("skeleton") or None)
             n = sequence_frames(seq["path"], ds["format"], options, fps)
             if n < int(config["min_frames"]):
                 raise InputError(
@@ -68,6 +80,9 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
                         "format": ds["format"],
                         "skeleton_options": options,
                         "ground_offset_m": float(ds.get("ground_offset_m", 0.0)),
+                        # fit: false = only the priors learn from the dataset (no fit targets)
+                        "fit": bool(ds.get("fit", True)),
+                        "camera": str(seq.get("camera") or ""),
                     }
                 )
     table = pd.DataFrame(rows)

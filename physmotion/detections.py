@@ -736,6 +736,8 @@ class KeypointsConfig:
     camera: dict[str, Any] = field(default_factory=dict)
     preset: str = "hmr"
     noise: dict[str, Any] = field(default_factory=dict)
+    # detectors on real video (physmotion.video_keypoints; a video dataset's `backend` key)
+    video: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any] | None) -> KeypointsConfig:
@@ -745,7 +747,8 @@ class KeypointsConfig:
         if out.backend not in BACKENDS:
             raise InputError(
                 f"keypoints.backend: unknown backend '{out.backend}' (available: "
-                f"{', '.join(BACKENDS)}; 'blazepose'/'onnx' detectors are not implemented yet)"
+                f"{', '.join(BACKENDS)}; the video detectors 'blazepose'/'onnx' are chosen by a "
+                "video dataset's `backend` key)"
             )
         out.camera = dict(out.camera or {})
         out.noise = dict(out.noise or {})

@@ -111,6 +111,13 @@ def lowest_point_heights(points: np.ndarray) -> np.ndarray:
     return p[..., 2].reshape(p.shape[0], 2, 4).min(axis=2)
 
 
+def per_joint_acceleration_mm(pred: np.ndarray) -> np.ndarray:
+    """(15,) mean second difference ``||p_{t+1} - 2 p_t + p_{t-1}||`` (mm per frame^2) of each
+    evaluation joint: the jitter of a motion when there is no ground truth to compare with."""
+    acc = np.diff(np.asarray(pred)[:, list(skeleton.EVAL_JOINTS)], n=2, axis=0)
+    return np.linalg.norm(acc, axis=-1).mean(axis=0) * 1000.0
+
+
 def per_joint_e_smooth(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """(15,) e_smooth (mm) of each evaluation joint: metrics.smoothness_errors_mm, mean over
     frames (the joints' mean is the table's ``e_smooth_mm``)."""
@@ -148,7 +155,7 @@ def set_figure_title(fig: Figure, title: str, what: str) -> None:
 
 def contact_force_figure(
     forces: np.ndarray,
-    point_labels: np.ndarray,
+    point_labels: np.ndarray | None,
     fps: float,
     body_mass_kg: float,
     gravity: float = pl.GRAVITY,
@@ -159,14 +166,18 @@ def contact_force_figure(
     Args:
         forces: (T, 8, 3) contact forces (N, world frame) of the physics fit.
         point_labels: (T, 8) bool GT contact labels (plausibility.gt_contact_labels); a foot is
-            shaded where any of its points is in contact.
+            shaded where any of its points is in contact. None: no ground truth, no shading.
         body_mass_kg, gravity: the body weight m g (N) drawn as a dashed line; the right axis
             reads the force in multiples of it.
 
     One panel per foot (left, right), each with one force line and the weight line.
     """
     fz = foot_vertical_forces(forces)
-    feet = foot_contact(point_labels)
+    feet = (
+        np.zeros((fz.shape[0], 2), dtype=bool)
+        if point_labels is None
+        else foot_contact(point_labels)
+    )
     if feet.shape[0] != fz.shape[0]:
         raise ValueError(f"contact labels have {feet.shape[0]} frames, forces {fz.shape[0]}")
     weight = float(body_mass_kg) * float(gravity)
@@ -310,6 +321,7 @@ def jitter_figure(
     errors: Mapping[str, np.ndarray],
     joint_names: Sequence[str] | None = None,
     title: str = "",
+    metric: str | None = None,
 ) -> Figure:
     """Bar chart of per-joint e_smooth (mm) per stage (``per_joint_e_smooth``).
 
@@ -317,6 +329,8 @@ def jitter_figure(
         errors: stage -> (J,) per-joint e_smooth in mm, e.g. ``smooth``, ``kinfit``,
             ``physfit``.
         joint_names: J names (default: the 15 evaluation joints).
+        metric: None for e_smooth; ``"acceleration"`` for ``per_joint_acceleration_mm`` (no
+            ground truth).
 
     One axes; one group of bars per joint, one bar per stage (J x stages bar patches); the
     legend gives each stage's mean over joints (the tables' e_smooth_mm).
@@ -342,10 +356,15 @@ def jitter_figure(
         )
     ax.set_xticks(x, [s.replace("_", " ") for s in names], rotation=40, ha="right")
     ax.set_xlabel("joint (15 evaluation joints)")
-    ax.set_ylabel("e_smooth (mm per frame)")
+    if metric == "acceleration":
+        ax.set_ylabel("mean acceleration (mm per frame²)")
+        what = "per-joint jitter: mean acceleration, no ground truth (lower is smoother)"
+    else:
+        ax.set_ylabel("e_smooth (mm per frame)")
+        what = "per-joint jitter e_smooth vs ground truth (lower is smoother)"
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", fontsize=9, framealpha=0.9)
-    set_figure_title(fig, title, "per-joint jitter e_smooth vs ground truth (lower is smoother)")
+    set_figure_title(fig, title, what)
     return fig
 
 
@@ -430,7 +449,7 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
 
 
 def chunk_figures(
-    ingest: str | os.PathLike,
+    ingest: str | os.PathLike | None,
     smooth: str | os.PathLike,
     kinfit: str | os.PathLike,
     physfit: str | os.PathLike,
@@ -441,38 +460,46 @@ def chunk_figures(
     ``options``: the ``evaluate:`` config section (``contact_height_m``,
     ``contact_speed_mps`` set the GT contact labels, as in the metrics). Every array is read
     before anything is drawn; a missing file or dataset is an ArtifactError naming both.
+    Without ``ingest`` (video: no ground truth) there is no GT line or contact shading, and the
+    jitter plot shows each joint's mean acceleration instead of e_smooth.
     """
     opts = {
         "contact_height_m": pl.CONTACT_HEIGHT_M,
         "contact_speed_mps": pl.CONTACT_SPEED_MPS,
         **{k: float(v) for k, v in (options or {}).items() if k.startswith("contact_")},
     }
-    arts = {
-        s: Artifact(p)
-        for s, p in (("gt", ingest), ("smooth", smooth), ("kinfit", kinfit), ("physfit", physfit))
-    }
-    gt = arts["gt"]
-    fps = gt.fps
+    paths = (("gt", ingest), ("smooth", smooth), ("kinfit", kinfit), ("physfit", physfit))
+    arts = {s: Artifact(p) for s, p in paths if p is not None}
+    has_gt = "gt" in arts
+    ref = arts["gt"] if has_gt else arts["physfit"]
+    fps = ref.fps
     joints = {s: a.read("joints") for s, a in arts.items()}
     for s, j in joints.items():
         if arts[s].fps != fps:
-            raise ArtifactError(f"{arts[s].path}: fps {arts[s].fps} differs from {gt.path}'s {fps}")
-        if j.shape != joints["gt"].shape:
             raise ArtifactError(
-                f"{arts[s].path}: joints {j.shape} do not match the ground truth "
-                f"{joints['gt'].shape} of {gt.path}"
+                f"{arts[s].path}: fps {arts[s].fps} differs from {ref.path}'s {fps}"
             )
-    ground_z = float(gt.config.get("ground_offset_m", 0.0) or 0.0)
-    points = {s: _points(arts[s]) for s in ("gt", "kinfit", "physfit")}
-    labels = pl.gt_contact_labels(
-        points["gt"], fps, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
+        ref_joints = joints["gt" if has_gt else "physfit"]
+        if j.shape != ref_joints.shape:
+            raise ArtifactError(
+                f"{arts[s].path}: joints {j.shape} do not match the shape {ref_joints.shape} "
+                f"of {ref.path}"
+            )
+    frames = joints["gt" if has_gt else "physfit"].shape[0]
+    ground_z = float(arts["gt"].config.get("ground_offset_m", 0.0) or 0.0) if has_gt else 0.0
+    points = {s: _points(arts[s]) for s in ("gt", "kinfit", "physfit") if s in arts}
+    labels = (
+        pl.gt_contact_labels(
+            points["gt"], fps, opts["contact_height_m"], opts["contact_speed_mps"], ground_z
+        )
+        if has_gt
+        else None
     )
     phys = arts["physfit"]
     forces = phys.read("contact/forces")
-    if forces.shape != (joints["gt"].shape[0], pl.NUM_CONTACTS, 3):
+    if forces.shape != (frames, pl.NUM_CONTACTS, 3):
         raise ArtifactError(
-            f"{phys.path}: contact/forces {forces.shape}, expected "
-            f"({joints['gt'].shape[0]}, {pl.NUM_CONTACTS}, 3)"
+            f"{phys.path}: contact/forces {forces.shape}, expected ({frames}, {pl.NUM_CONTACTS}, 3)"
         )
     if "body_mass_kg" in phys.attrs:
         mass = float(phys.attrs["body_mass_kg"])
@@ -480,7 +507,13 @@ def chunk_figures(
         mass = float(pl.body_of(phys.read("bone_lengths")).total_mass)
     gravity = float(phys.attrs.get("gravity_mps2", pl.GRAVITY))
     losses = {s: _losses(arts[s]) for s in ("kinfit", "physfit")}
-    title = chunk_title(gt)
+    title = chunk_title(ref)
+    if has_gt:
+        jitter = {
+            s: per_joint_e_smooth(joints[s], joints["gt"]) for s in ("smooth", "kinfit", "physfit")
+        }
+    else:
+        jitter = {s: per_joint_acceleration_mm(joints[s]) for s in ("smooth", "kinfit", "physfit")}
 
     return {
         "contact_forces": contact_force_figure(forces, labels, fps, mass, gravity, title),
@@ -492,19 +525,13 @@ def chunk_figures(
             title,
         ),
         "root_trajectory": root_trajectory_figure({s: j[:, 0] for s, j in joints.items()}, title),
-        "jitter": jitter_figure(
-            {
-                s: per_joint_e_smooth(joints[s], joints["gt"])
-                for s in ("smooth", "kinfit", "physfit")
-            },
-            title=title,
-        ),
+        "jitter": jitter_figure(jitter, title=title, metric=None if has_gt else "acceleration"),
         "losses": loss_figure(losses, title),
     }
 
 
 def chunk_plots(
-    ingest: str | os.PathLike,
+    ingest: str | os.PathLike | None,
     smooth: str | os.PathLike,
     kinfit: str | os.PathLike,
     physfit: str | os.PathLike,

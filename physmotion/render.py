@@ -29,7 +29,7 @@ import base64
 import html
 import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -222,6 +222,64 @@ def crop_window(
 
 
 @dataclass
+class VideoBackground:
+    """The video behind the camera panel: ``frame_of[i]`` is the video frame shown at artifact
+    frame ``i``; frames are undistorted with ``K`` and ``distortion`` so that the pinhole
+    reprojection of the fit lines up with them."""
+
+    path: str
+    frame_of: np.ndarray
+    K: np.ndarray
+    distortion: np.ndarray
+
+
+class _VideoFrames:
+    """Sequential reader of a ``VideoBackground``: undistorted, cropped to the panel's window
+    and scaled so its height is at most ``max_height`` px (the panel is smaller than that)."""
+
+    def __init__(
+        self, bg: VideoBackground, window: tuple[float, float, float, float], max_height: int
+    ):
+        import cv2
+
+        self._cv2 = cv2
+        self.bg = bg
+        self.cap = cv2.VideoCapture(bg.path)
+        if not self.cap.isOpened():
+            raise InputError(f"{bg.path}: render: cannot open the video behind the camera view")
+        self.next_index = 0
+        self.current: np.ndarray | None = None
+        u0, u1, v0, v1 = window
+        self.cols = (max(0, math.floor(u0 + 0.5)), math.ceil(u1 + 0.5))
+        self.rows = (max(0, math.floor(v0 + 0.5)), math.ceil(v1 + 0.5))
+        self.max_height = max_height
+
+    def frame(self, index: int) -> np.ndarray | None:
+        """RGB crop of video frame ``index`` (frames must be asked for in increasing order)."""
+        cv2 = self._cv2
+        while self.next_index <= index:
+            ok, bgr = self.cap.read()
+            if not ok:
+                return self.current
+            self.next_index += 1
+            if self.next_index - 1 == index:
+                img = cv2.undistort(bgr, self.bg.K, self.bg.distortion)
+                img = img[self.rows[0] : self.rows[1], self.cols[0] : self.cols[1]]
+                if img.shape[0] > self.max_height:
+                    f = self.max_height / img.shape[0]
+                    img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+                self.current = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return self.current
+
+    def extent(self) -> tuple[float, float, float, float]:
+        """imshow extent (left, right, bottom, top) in pixel coordinates."""
+        return (self.cols[0] - 0.5, self.cols[1] - 0.5, self.rows[1] - 0.5, self.rows[0] - 0.5)
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+@dataclass
 class Scene:
     """Everything one render draws, per artifact frame (SI units, world frame).
 
@@ -233,6 +291,7 @@ class Scene:
         K, R, t, image_size: the camera of the 2D panel.
         keypoints2d, confidence: (T, 24, 2) px detections and (T, 24) confidence.
         fps: the artifacts' frame rate; title: the chunk's name; ground_z: the ground height.
+        video: the video behind the camera panel (video datasets), else None.
     """
 
     joints: dict[str, np.ndarray]
@@ -246,6 +305,7 @@ class Scene:
     fps: float
     title: str = ""
     ground_z: float = 0.0
+    video: VideoBackground | None = None
 
     @property
     def frames(self) -> int:
@@ -256,10 +316,11 @@ class Scene:
         return self.joints.get("gt", self.joints["physfit"])
 
 
-def _legend_handles(o: RenderOptions) -> list[Line2D]:
+def _legend_handles(o: RenderOptions, stages: Sequence[str] = RENDER_STAGES) -> list[Line2D]:
     h = [
         Line2D([], [], color=STAGE_COLORS[st], lw=2.2, label=STAGE_LABELS[st])
         for st in RENDER_STAGES
+        if st in stages
     ]
     per = "per foot" if o.force_arrows == "feet" else "per point"
     h.append(
@@ -315,6 +376,12 @@ class Renderer:
         self.pixels = pix
         both = np.concatenate([pix, np.asarray(scene.keypoints2d, dtype=np.float64)], axis=1)
         self.window = crop_window(both, scene.camera.image_size)
+        # the force arrows in the camera view: contact point -> point + scaled force, projected
+        tips = cam_mod.project(self.arrow_origins + self.arrow_vectors, scene.camera)
+        self.arrow_pixels = cam_mod.project(self.arrow_origins, scene.camera), tips
+        self.video = (
+            _VideoFrames(scene.video, self.window, options.height_px) if scene.video else None
+        )
         self._build()
 
     # figure and artists
@@ -386,13 +453,29 @@ class Renderer:
         ax.add_patch(
             Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="0.6", lw=1.0, ls="--", zorder=0)
         )
+        self.cam = {}
+        if self.video is not None:
+            self.cam["video"] = ax.imshow(
+                np.zeros((2, 2, 3), dtype=np.uint8), extent=self.video.extent(), zorder=0.5
+            )
+            ax.set_xlim(u0, u1)
+            ax.set_ylim(v1, v0)
+            ax.set_title("video (undistorted), physics fit reprojected", fontsize=9)
         phys2d = LineCollection([], colors=STAGE_COLORS["physfit"], linewidths=2.2, alpha=0.8)
         ax.add_collection(phys2d)
         det_lines = LineCollection([], colors=DETECTION_COLOR, linewidths=0.8)
         ax.add_collection(det_lines)
         det_ok = ax.scatter([], [], s=9, color="0.2", zorder=3)
         det_low = ax.scatter([], [], s=16, marker="x", color="0.2", linewidths=0.9, zorder=3)
-        self.cam = {"phys": phys2d, "det_lines": det_lines, "det_ok": det_ok, "det_low": det_low}
+        force2d = LineCollection([], colors=FORCE_COLOR, linewidths=2.0, zorder=5)
+        ax.add_collection(force2d)
+        self.cam |= {
+            "phys": phys2d,
+            "det_lines": det_lines,
+            "det_ok": det_ok,
+            "det_low": det_low,
+            "forces": force2d,
+        }
         self.animated += list(self.cam.values())
         y_text = 1.0 - 4.0 * pt / o.height_px
         fig.text(0.01, y_text, s.title, ha="left", va="top", fontsize=10, weight="bold")
@@ -401,7 +484,7 @@ class Renderer:
         )
         self.animated.append(self.clock)
         fig.legend(
-            handles=_legend_handles(o),
+            handles=_legend_handles(o, tuple(s.joints)),
             loc="lower center",
             ncol=6,
             fontsize=8,
@@ -434,6 +517,12 @@ class Renderer:
         self.cam["det_lines"].set_segments(bone_segments(kp))
         self.cam["det_ok"].set_offsets(kp[ok].reshape(-1, 2))
         self.cam["det_low"].set_offsets(kp[~ok].reshape(-1, 2))
+        base, tip = self.arrow_pixels[0][i], self.arrow_pixels[1][i]
+        self.cam["forces"].set_segments(np.stack([base, tip], axis=1))
+        if self.video is not None and s.video is not None:
+            img = self.video.frame(int(s.video.frame_of[i]))
+            if img is not None:
+                self.cam["video"].set_data(img)
         self.clock.set_text(f"frame {i:4d}  t = {i / s.fps:6.2f} s")
 
     def frame(self, i: int) -> np.ndarray:
@@ -452,6 +541,8 @@ class Renderer:
 
     def close(self) -> None:
         self.fig.clear()
+        if self.video is not None:
+            self.video.close()
 
 
 def mean_heading_from_joints(joints: np.ndarray) -> float:
@@ -605,6 +696,17 @@ def chunk_scene(
     ground_z = 0.0
     if ingest is not None:
         ground_z = float(Artifact(ingest).config.get("ground_offset_m", 0.0) or 0.0)
+    video = None
+    if "video_path" in kp.attrs:  # a video chunk: its frames behind the camera view
+        video_fps = float(kp.attrs["video_fps"])
+        start = int(kp.attrs.get("chunk_start", 0))
+        frame_of = np.round((start + np.arange(frames)) / float(phys.fps) * video_fps)
+        video = VideoBackground(
+            path=str(kp.attrs["video_path"]),
+            frame_of=frame_of.astype(np.int64),
+            K=camera.K,
+            distortion=np.asarray(kp.read("camera/distortion"), dtype=np.float64),
+        )
     return Scene(
         joints=joints,
         points=points,
@@ -617,6 +719,7 @@ def chunk_scene(
         fps=float(phys.fps),
         title=chunk_title(phys),
         ground_z=ground_z,
+        video=video,
     )
 
 

@@ -1,23 +1,44 @@
-"""keypoints: ingest.h5 -> keypoints.h5 (paper section 3.1; backend ``simulated``).
+"""keypoints: ingest.h5 -> keypoints.h5 (backend ``simulated``), or a video -> keypoints.h5
+(backends ``blazepose``, ``onnx``; paper section 3.1).
 
 ``snakemake.params.options``: the ``keypoints`` config section, ``fps`` and the chunk's
-metadata (dataset, subject, sequence, action, split, chunk), as
+metadata (dataset, subject, sequence, action, split, chunk); for video chunks also ``format``
+(``video``), the dataset's ``backend``/``calibration``/``focal_px`` (``dataset_config``), the
+sheet's ``camera`` and the chunk's ``chunk_start``/``chunk_stop`` (frames at ``fps``), as
 ``workflow/rules/keypoints.smk`` passes them.
 """
 
-from physmotion.detections import make_keypoints_artifact
 from physmotion.io.artifacts import METADATA_KEYS
 from physmotion.workflow import run_stage
 
 
 def main(snakemake, log):
     opts = snakemake.params.options
+    metadata = {k: opts[k] for k in METADATA_KEYS if k in opts}
+    if opts.get("format") == "video":
+        from physmotion.video_keypoints import make_video_keypoints_artifact
+
+        make_video_keypoints_artifact(
+            snakemake.input.video,
+            snakemake.output[0],
+            opts.get("keypoints") or {},
+            opts["dataset_config"],
+            opts.get("camera") or "",
+            fps=float(opts["fps"]),
+            start=int(opts["chunk_start"]),
+            stop=int(opts["chunk_stop"]),
+            metadata=metadata,
+            log=log,
+        )
+        return
+    from physmotion.detections import make_keypoints_artifact
+
     make_keypoints_artifact(
-        snakemake.input[0],
+        snakemake.input[0],  # ingest.h5
         snakemake.output[0],
         opts.get("keypoints") or {},
         fps=opts.get("fps"),
-        metadata={k: opts[k] for k in METADATA_KEYS if k in opts},
+        metadata=metadata,
         log=log,
     )
 

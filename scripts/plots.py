@@ -1,6 +1,7 @@
 """plots: ingest.h5 + smooth.h5 + kinfit.h5 + physfit.h5 -> plots/*.png of one chunk.
 
-``snakemake.input``: ``ingest``, ``smooth``, ``kinfit``, ``physfit`` (named, as
+``snakemake.input``: ``ingest`` (datasets with ground truth only), ``smooth``, ``kinfit``,
+``physfit`` (named, as
 ``workflow/rules/report.smk`` lists them); ``snakemake.output``: one PNG per name of
 ``physmotion.plots.PLOT_NAMES``, all in one folder. ``snakemake.params.options``: the chunk's
 metadata and the ``evaluate`` config section (the GT contact-label thresholds).
@@ -20,7 +21,7 @@ def main(snakemake: Any, log: logging.Logger) -> None:
     if len(folders) != 1 or any(p.name != f"{n}.png" for n, p in outputs.items()):
         raise ValueError(f"plots: outputs must be <folder>/<name>.png, got {outputs}")
     written = chunk_plots(
-        snakemake.input.ingest,
+        getattr(snakemake.input, "ingest", None),  # none for video (no ground truth)
         snakemake.input.smooth,
         snakemake.input.kinfit,
         snakemake.input.physfit,

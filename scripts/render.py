@@ -17,7 +17,7 @@ from physmotion.workflow import run_stage
 def main(snakemake: Any, log: logging.Logger) -> None:
     start = time.perf_counter()
     info = chunk_render(
-        snakemake.input.ingest,
+        getattr(snakemake.input, "ingest", None),  # none for video (no ground truth)
         snakemake.input.kinfit,
         snakemake.input.physfit,
         snakemake.input.keypoints,

@@ -2,7 +2,7 @@
 import sys
 
 from physmotion.config import ConfigError, evaluation_rates, load_schema, validate_config
-from physmotion.dag import build_chunk_table, enabled_datasets
+from physmotion.dag import build_chunk_table, enabled_datasets, fitted_datasets
 from physmotion.detections import noise_params
 from physmotion.errors import InputError
 from physmotion.synthesis.settings import workflow_train_config
@@ -56,9 +56,11 @@ def chunk_meta(wc):
 
 
 def all_chunk_outputs(name):
+    """`name` of every chunk that is fitted (datasets with `fit: false` feed the priors only)."""
+    rows = CHUNKS[CHUNKS["fit"]]
     return [
         f"{R}/{d}/{s}/{q}/{c}/{name}"
-        for d, s, q, c in CHUNKS[["dataset", "subject", "sequence", "chunk"]].itertuples(index=False)
+        for d, s, q, c in rows[["dataset", "subject", "sequence", "chunk"]].itertuples(index=False)
     ]
 
 
@@ -72,7 +74,7 @@ def dataset_chunk_outputs(name):
 
 
 def all_dataset_tables():
-    return [f"{R}/{d}/tables/estimation.md" for d in enabled_datasets(config)]
+    return [f"{R}/{d}/tables/estimation.md" for d in fitted_datasets(config)]
 
 
 def prior_datasets(section):

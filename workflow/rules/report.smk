@@ -38,7 +38,7 @@ rule plots:
     """Diagnostic plots of one chunk: contact forces per foot with the GT contact phases, foot
     heights, root trajectory from above, per-joint jitter, loss curves of the fits."""
     input:
-        ingest=CHUNK_DIR + "/ingest.h5",
+        unpack(lambda wc: {"ingest": CHUNK_DIR.format(**wc) + "/ingest.h5"} if has_ground_truth(wc.dataset) else {}),
         smooth=CHUNK_DIR + "/smooth.h5",
         kinfit=CHUNK_DIR + "/kinfit.h5",
         physfit=CHUNK_DIR + "/physfit.h5",
@@ -92,7 +92,7 @@ def all_chunk_plots():
 
 
 def all_report_tables():
-    return [f"{R}/{d}/tables/estimation.html" for d in enabled_datasets(config)]
+    return [f"{R}/{d}/tables/estimation.html" for d in fitted_datasets(config)]
 
 
 # Renders and exports per chunk (docs/report.md "Renders", "Export"); each has an `enabled`
@@ -107,9 +107,10 @@ def export_config():
 
 rule render:
     """An H.264 MP4 of one chunk (front and side views of GT / kinfit / physfit with the contact
-    forces, the physics fit reprojected over the 2D detections) and its report page."""
+    forces, the physics fit and its forces reprojected over the 2D detections, and over the
+    video frames for video chunks) and its report page."""
     input:
-        ingest=CHUNK_DIR + "/ingest.h5",
+        unpack(lambda wc: {"ingest": CHUNK_DIR.format(**wc) + "/ingest.h5"} if has_ground_truth(wc.dataset) else {}),
         kinfit=CHUNK_DIR + "/kinfit.h5",
         physfit=CHUNK_DIR + "/physfit.h5",
         keypoints=CHUNK_DIR + "/keypoints.h5",

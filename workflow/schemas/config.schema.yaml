@@ -19,11 +19,20 @@ properties:
       additionalProperties: false
       required: [format, root, sheet]
       properties:
-        format: {enum: [bvh], description: "bvh: motion capture (BVH, optionally .bvh.gz)"}
+        format: {enum: [bvh, video], description: "bvh: motion capture (BVH, optionally .bvh.gz); video: monocular video files (docs/video.md)"}
         root: {type: string, description: folder the sheet's `file` column is relative to}
         sheet: {type: string, description: "TSV sample sheet: subject, sequence, action, file, split"}
         enabled: {type: boolean, default: true}
         ground_offset_m: {type: number, default: 0.0}
+        fit: {type: boolean, default: true, description: "false: only the priors learn from this dataset (no fits, tables or plots of its chunks)"}
+        backend: {enum: [blazepose, onnx], description: "video: the pose detector (keypoints.video.<backend> has its options)"}
+        calibration: {type: string, description: "video: a Pose2Sim calibration TOML (z-up scene frame); the sheet column `camera` names the table"}
+        focal_px: {type: number, exclusiveMinimum: 0, description: "video without calibration: focal length (default: the larger image side)"}
+        reference_views:
+          type: array
+          items: {type: string}
+          minItems: 2
+          description: "video with calibration: sheet sequences (views of one subject, synchronised) triangulated into the reference the monocular fits are scored against"
         skeleton: {type: string, description: default source-skeleton option set (sheet column `skeleton` overrides)}
         skeletons:
           type: object
@@ -80,6 +89,21 @@ properties:
         type: object
         description: overrides of the preset's noise parameters (names in docs/keypoints.md)
         additionalProperties: {type: [number, boolean, array]}
+      video:
+        type: object
+        additionalProperties: false
+        description: the detectors of video datasets (docs/video.md)
+        properties:
+          repair_flips: {type: boolean, default: true}
+          blazepose:
+            type: object
+            additionalProperties: false
+            properties:
+              smooth_landmarks: {type: boolean}
+              min_detection_confidence: {type: number, minimum: 0, maximum: 1}
+          onnx:
+            type: object
+            description: OnnxPoseDetector options (docs/pose-models.md)
 
   ik:
     type: object
