@@ -76,3 +76,20 @@ def test_wrong_camera_or_backend_is_a_clear_error(clip, tmp_path):
             clip, out, {}, {**DATASET, "backend": "simulated"}, "int_cam03_img", 50.0, 0, 5
         )
     assert not out.exists()
+
+
+def test_without_a_calibration_the_floor_is_estimated(clip, tmp_path):
+    """No calibration: K from focal_px, the camera pose from the floor under the feet (cam03's
+    calibrated camera is 2.02 m above the floor; the estimate's accuracy is measured in
+    docs/video.md and tested on synthetic cases in tests/test_ground_plane.py); here, from 12
+    frames: a proper rotation and a camera between 0.5 and 4 m above the floor."""
+    out = tmp_path / "keypoints.h5"
+    dataset = {"backend": "blazepose", "calibration": None, "focal_px": 1678.0}
+    make_video_keypoints_artifact(clip, out, {}, dataset, "", 50.0, 0, 10)
+    art = Artifact(out)
+    R, t = art.read("camera/R"), art.read("camera/t")
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    centre = -R.T @ t
+    assert 0.5 < centre[2] < 4.0
+    assert art.read("camera/K")[0, 0] == pytest.approx(1678.0)
+    assert art.config["ground_estimate"]["frames_used"] > 0
