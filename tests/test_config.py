@@ -30,11 +30,18 @@ def test_default_config_is_valid(config):
     workflow_train_config(config["synthesis"])  # the start-up check of synthesis.train
 
 
+# overlays meant to go after another one (their header says which)
+STACKED = {"video_onnx.yaml": "video.yaml"}
+
+
 @pytest.mark.parametrize("overlay", sorted((REPO / "config").glob("*.yaml")), ids=lambda p: p.name)
 def test_overlays_are_valid(config, overlay):
-    with open(overlay) as f:
-        over = yaml.safe_load(f) or {}
-    merged = _merge(copy.deepcopy(config), over)
+    merged = copy.deepcopy(config)
+    for name in (STACKED.get(overlay.name), overlay.name):
+        if name is None:
+            continue
+        with open(REPO / "config" / name) as f:
+            merged = _merge(merged, yaml.safe_load(f) or {})
     validate_config(merged, SCHEMA)
     train = workflow_train_config(merged["synthesis"])
     if overlay.name == "paper.yaml":
