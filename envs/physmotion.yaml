@@ -23,6 +23,7 @@ dependencies:
       - protobuf==4.25.9
       - onnx==1.22.0
       - onnxruntime==1.32.0
+      - cdflib==1.3.16
       - tqdm==4.70.1
       - pyyaml==6.0.3
       - jsonschema==4.26.0

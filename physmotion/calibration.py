@@ -109,8 +109,18 @@ def read_pose2sim_toml(path: str | os.PathLike) -> dict[str, CalibratedCamera]:
     return cams
 
 
-def calibrated_camera(path: str | os.PathLike, name: str) -> CalibratedCamera:
-    """Camera ``name`` of a Pose2Sim TOML; an unknown name lists the file's cameras."""
+def calibrated_camera(
+    path: str | os.PathLike, name: str, ground_shift_m: float = 0.0
+) -> CalibratedCamera:
+    """Camera ``name`` of a Pose2Sim TOML; an unknown name lists the file's cameras. A
+    Human3.6M camera file (``.json``, :mod:`physmotion.h36m_cameras`) names its cameras
+    ``<subject>/<camera id>`` (``S9/54138969``) and is lifted by ``ground_shift_m`` into the
+    frame of the ingest stage's ground placement."""
+    if os.fspath(path).endswith(".json"):
+        from physmotion.h36m_cameras import h36m_camera
+
+        subject, _, camera_id = name.partition("/")
+        return h36m_camera(path, subject, camera_id, ground_shift_m)
     cams = read_pose2sim_toml(path)
     if name not in cams:
         raise InputError(

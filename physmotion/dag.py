@@ -36,6 +36,11 @@ def sequence_frames(path: str, fmt: str, options: Mapping[str, Any], fps: float)
         from physmotion.video_keypoints import video_frame_count
 
         return video_frame_count(path, fps)
+    if fmt == "h36m":
+        from physmotion.h36m import H36M_FPS, frame_count
+        from physmotion.resample import resampled_frame_count
+
+        return resampled_frame_count(frame_count(path, options.get("take", "")), H36M_FPS, fps)
     raise InputError(f"dataset format '{fmt}' is not supported")
 
 
@@ -44,23 +49,70 @@ def _synth_split(seq: pd.Series) -> str:
     return str(value) if isinstance(value, str) and value else str(seq["split"])
 
 
+def dataset_root(name: str, dataset: Mapping[str, Any], config: Mapping[str, Any]) -> str:
+    """The dataset's ``root``; for format h36m the top-level ``h36m_root`` where it has none."""
+    root = dataset.get("root")
+    if root:
+        return str(root)
+    if dataset.get("format") == "h36m":
+        root = config.get("h36m_root")
+        if not root:
+            raise InputError(
+                f"config: dataset {name} (format h36m) needs its Human3.6M folder: run with "
+                "--config h36m_root=/path/to/h36m, the folder holding data_3d_h36m.npz or "
+                "S9/MyPoseFeatures/D3_Positions/*.cdf (README 'Reproducing the paper on "
+                "Human3.6M')"
+            )
+        return str(root)
+    raise InputError(f"config: datasets.{name} has no `root`")
+
+
+def dataset_sheet(name: str, dataset: Mapping[str, Any], config: Mapping[str, Any]) -> pd.DataFrame:
+    """The dataset's checked sample sheet: read from ``sheet``, or generated from the files
+    under the root (format h36m, :func:`physmotion.h36m.discover_sheet`)."""
+    root = dataset_root(name, dataset, config)
+    if dataset["format"] == "h36m":
+        from physmotion.h36m import discover_sheet
+
+        return discover_sheet(dataset, root)
+    if not dataset.get("sheet"):
+        raise InputError(f"config: datasets.{name} has no `sheet` (a TSV sample sheet)")
+    return read_sheet(dataset["sheet"], root)
+
+
+def _skeleton_options(dataset: Mapping[str, Any], seq: pd.Series) -> dict:
+    if dataset["format"] == "video":
+        return {}
+    if dataset["format"] == "h36m":
+        from physmotion.h36m import source_options
+
+        return source_options(str(seq.get("take") or ""))
+    return dataset_skeleton_options(dataset, seq.get("skeleton") or None)
+
+
 def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
     """One row per chunk: dataset, subject, sequence, chunk, start, stop, and the sheet row."""
     rows = []
     fps = float(config["fps"])
     for name, ds in enabled_datasets(config).items():
-        sheet = read_sheet(ds["sheet"], ds["root"])
+        sheet = dataset_sheet(name, ds, config)
         for _, seq in sheet.iterrows():
-            if ds["format"] == "video":
-                options = {}
-            else:
-                options = dataset_skeleton_options(ds, seq.get("skeleton") or None)
+            options = _skeleton_options(ds, seq)
             n = sequence_frames(seq["path"], ds["format"], options, fps)
+            video = str(seq.get("video") or "")
+            if video:  # h36m with keypoints from the video: the frames both cover
+                n = min(n, sequence_frames(video, "video", {}, fps))
             if n < int(config["min_frames"]):
+                where = (
+                    f"sheet {ds['sheet']}, line {seq['line']}"
+                    if ds.get("sheet")
+                    else f"dataset {name}"
+                )
+                source = f"{seq['path']} (and {video})" if video else seq["path"]
                 raise InputError(
-                    f"{seq['path']}: sequence {seq['subject']}/{seq['sequence']} has {n} frames "
+                    f"{source}: sequence {seq['subject']}/{seq['sequence']} has {n} frames "
                     f"at {fps:g} fps, fewer than min_frames = {config['min_frames']} "
-                    f"(sheet {ds['sheet']}, line {seq['line']}): remove the row or lower min_frames"
+                    f"({where}): remove the row or lower min_frames"
                 )
             for i, (start, stop) in enumerate(chunk_bounds(n, int(config["chunk_frames"]))):
                 rows.append(
@@ -83,6 +135,8 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
                         # fit: false = only the priors learn from the dataset (no fit targets)
                         "fit": bool(ds.get("fit", True)),
                         "camera": str(seq.get("camera") or ""),
+                        # h36m with a video backend: the take's video (keypoints), else ""
+                        "video": video,
                     }
                 )
     table = pd.DataFrame(rows)

@@ -766,9 +766,14 @@ def make_keypoints_artifact(
     """The ``keypoints`` stage: ``ingest.h5`` -> ``keypoints.h5`` (backend ``simulated``).
 
     Places the camera (:func:`physmotion.camera.camera_from_config`: aimed at the mean pelvis
-    position, in front of the mean heading), simulates the detections with the preset and
-    overrides of ``keypoints_config`` and a generator seeded by ``seed`` and the chunk's name
-    ``dataset/subject/sequence/chunk``, and writes the artifact atomically.
+    position, in front of the mean heading), or, where ``keypoints.camera`` is ``{calibration:
+    <file>, name: <camera>}`` (the workflow gives Human3.6M chunks their subject's real camera
+    so), that calibrated camera moved into the ingest artifact's frame by its
+    ``ground_shift_m`` (:func:`physmotion.calibration.calibrated_camera`); simulates the
+    detections with the preset and overrides of ``keypoints_config`` and a generator seeded by
+    ``seed`` and the chunk's name ``dataset/subject/sequence/chunk``, and writes the artifact
+    atomically. The detections are ideal pinhole pixels of the camera's ``K, R, t`` (as
+    undistorted detections are): a real camera's lens distortion plays no part.
 
     Args:
         ingest_path: the ground-truth artifact of the chunk.
@@ -788,7 +793,16 @@ def make_keypoints_artifact(
     art = Artifact(ingest_path)
     in_fps = artifact_fps(art, fps, log)
     gt = {name: art.read(name) for name in ("joints", "root_pos", "root_quat")}
-    camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)
+    if "calibration" in cfg.camera:  # a real, calibrated camera (Human3.6M)
+        from physmotion.calibration import calibrated_camera
+
+        reject_unknown_keys(cfg.camera, ("calibration", "name"), "keypoints.camera")
+        shift = float(art.attrs.get("ground_shift_m", 0.0))
+        camera = calibrated_camera(cfg.camera["calibration"], cfg.camera["name"], shift).camera
+        camera_config: dict[str, Any] = dict(cfg.camera)
+    else:
+        camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)
+        camera_config = {**DEFAULT_CAMERA, **cfg.camera}
     attrs = sequence_attrs(art, metadata)
     rng_name = "/".join(str(attrs.get(k, "")) for k in ("dataset", "subject", "sequence", "chunk"))
     det = simulate_detections(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
@@ -829,7 +843,7 @@ def make_keypoints_artifact(
         config={
             "backend": cfg.backend,
             "seed": cfg.seed,
-            "camera": {**DEFAULT_CAMERA, **cfg.camera},
+            "camera": camera_config,
             "preset": cfg.preset,
             "noise": cfg.noise,
         },

@@ -1,7 +1,8 @@
 """The ingest stage: motion-capture file -> canonical skeleton at the working frame rate.
 
-``parse (physmotion.io.bvh) -> retarget (physmotion.retarget) -> resample local rotations and
-the root (physmotion.resample) -> forward kinematics -> ground placement -> chunk``.
+``parse (physmotion.io.bvh; Human3.6M positions: physmotion.h36m) -> retarget
+(physmotion.retarget) -> resample local rotations and the root (physmotion.resample) -> forward
+kinematics -> ground placement -> chunk``.
 
 Ground placement (SPEC.md "Units and frames"): z = 0 is put under the bottoms of the foot boxes
 during stance. A foot is in stance in a frame where its lowest contact point moves slower than
@@ -28,7 +29,7 @@ from physmotion.io.artifacts import METADATA_KEYS, MOTION_UNITS, write_artifact
 from physmotion.io.bvh import frame_rate, read_bvh, read_bvh_header
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.resample import resample_motion, resample_signal, resampled_frame_count
-from physmotion.retarget import RetargetOptions, retarget
+from physmotion.retarget import RetargetOptions, RetargetResult, retarget
 
 DEFAULT_LOWPASS_HZ = 12.0
 DEFAULT_STANCE_SPEED_MPS = 0.2
@@ -90,6 +91,28 @@ def place_ground(
     return float(np.median(candidate[has_stance])), float(has_stance.mean())
 
 
+def retarget_source(
+    path: str | os.PathLike,
+    skeleton_options: Mapping[str, Any],
+    ingest_config: Mapping[str, Any] | None,
+) -> tuple[RetargetResult, str]:
+    """The sequence on the canonical skeleton at its source rate, and the joint map's name:
+    a BVH file, or a Human3.6M take where the options say ``format: h36m`` (their ``take``
+    names it inside an npz archive; :func:`physmotion.h36m.source_options`)."""
+    fmt = str(skeleton_options.get("format", "bvh"))
+    if fmt == "h36m":
+        from physmotion.h36m import retarget_h36m
+
+        ret = retarget_h36m(path, str(skeleton_options.get("take", "")))
+        return ret, ret.map_name
+    if fmt != "bvh":
+        raise InputError(f"{path}: the ingest stage reads formats bvh and h36m, not '{fmt}'")
+    options = RetargetOptions.from_config(skeleton_options, ingest_config)
+    bvh = read_bvh(path)
+    _source_frames(bvh.n_frames, skeleton_options, path)
+    return retarget(bvh, options), options.map_name
+
+
 def ingest_sequence(
     path: str | os.PathLike,
     skeleton_options: Mapping[str, Any],
@@ -97,7 +120,8 @@ def ingest_sequence(
     fps: float,
     ground_offset_m: float = 0.0,
 ) -> dict[str, Any]:
-    """Parse, retarget, resample and ground one whole sequence.
+    """Parse, retarget, resample and ground one whole sequence (a BVH file or a Human3.6M
+    take: :func:`retarget_source`).
 
     Returns arrays (world frame, metres, ``fps``): ``joints`` (T, 24, 3) GT joint positions,
     ``root_pos`` (T, 3), ``root_quat`` (T, 4), ``local_quat`` (T, 23, 4), ``global_quat``
@@ -108,10 +132,7 @@ def ingest_sequence(
     ``ground_shift_m``, ``stance_fraction``.
     """
     ingest_config = ingest_config or {}
-    options = RetargetOptions.from_config(skeleton_options, ingest_config)
-    bvh = read_bvh(path)
-    _source_frames(bvh.n_frames, skeleton_options, path)
-    ret = retarget(bvh, options)
+    ret, map_name = retarget_source(path, skeleton_options, ingest_config)
 
     lowpass_hz = float(ingest_config.get("source_lowpass_hz", DEFAULT_LOWPASS_HZ))
     root_pos, root_quat, local_quat = resample_motion(
@@ -139,8 +160,8 @@ def ingest_sequence(
         "source_fps": ret.fps,
         "source_frames": ret.n_frames,
         "sequence_frames": int(joints.shape[0]),
-        "source_skeleton": str(skeleton_options.get("name", options.map_name)),
-        "joint_map": options.map_name,
+        "source_skeleton": str(skeleton_options.get("name", map_name)),
+        "joint_map": map_name,
         "retarget_error_mm": 1000.0 * ret.error_mean_m,
         "retarget_worst_joint": ret.worst_joint,
         "ground_shift_m": shift,
@@ -217,6 +238,8 @@ def write_ingest_chunk(
         "chunk_stop": stop,
         "min_frames": int(min_frames),
     }
+    if "format" in skeleton_options:  # Human3.6M (BVH artifacts keep their attributes)
+        attrs["source_format"] = str(skeleton_options["format"])
     write_artifact(
         Path(out_path),
         stage="ingest",

@@ -2,7 +2,8 @@
 
 One registry for every detector layout the project reads: ``physmotion24`` (our own joints,
 what the simulator writes), ``blazepose33`` (MediaPipe BlazePose), ``coco17``, ``halpe26``
-(as Pose2Sim writes it) and ``h36m17`` (the 17 Human3.6M joints of most 3D lifters).
+(as Pose2Sim writes it), ``h36m17`` (the 17 Human3.6M joints of most 3D lifters) and
+``h36m32`` (the 32 joints of Human3.6M's motion capture, the ground truth of format ``h36m``).
 
 A canonical joint is either *direct* (one detector keypoint names the same anatomical point)
 or *derived*: a fixed weighted mean of detector keypoints (the pelvis as the mid-hip, the spine
@@ -303,6 +304,47 @@ H36M_NAMES: tuple[str, ...] = (
 )
 
 
+# The 32 joints of Human3.6M's motion-capture skeleton (its metadata's names, in the order of
+# the D3_Positions files and of VideoPose3D's data_3d_h36m.npz), in snake case; the End Sites
+# are named ``<parent>_end``. ``left_shoulder`` is the clavicle (at the thorax, like
+# ``neck``), ``left_arm`` the shoulder joint, ``left_hand`` the wrist; ``left_hand_thumb``
+# coincides with the wrist and ``left_wrist_end_end`` with ``left_wrist_end``.
+H36M32_NAMES: tuple[str, ...] = (
+    "hips",
+    "right_up_leg",
+    "right_leg",
+    "right_foot",
+    "right_toe_base",
+    "right_toe_base_end",
+    "left_up_leg",
+    "left_leg",
+    "left_foot",
+    "left_toe_base",
+    "left_toe_base_end",
+    "spine",
+    "spine1",
+    "neck",
+    "head",
+    "head_end",
+    "left_shoulder",
+    "left_arm",
+    "left_fore_arm",
+    "left_hand",
+    "left_hand_thumb",
+    "left_hand_thumb_end",
+    "left_wrist_end",
+    "left_wrist_end_end",
+    "right_shoulder",
+    "right_arm",
+    "right_fore_arm",
+    "right_hand",
+    "right_hand_thumb",
+    "right_hand_thumb_end",
+    "right_wrist_end",
+    "right_wrist_end_end",
+)
+
+
 def _blazepose() -> KeypointLayout:
     recipes = _limb_recipes(_LIMBS)
     recipes |= _torso_recipes(
@@ -337,22 +379,70 @@ def _halpe() -> KeypointLayout:
     return KeypointLayout("halpe26", HALPE_NAMES, recipes)
 
 
-def _h36m() -> KeypointLayout:
-    recipes = _limb_recipes(_LIMBS)
-    f = _spine_weights()
-    pelvis = (("hip", 1.0),)
-    thorax = (("thorax", 1.0),)
+# Human3.6M geometry (both layouts): the hip joints sit 13 cm either side of the root at its
+# height and the shoulders 15 cm either side of the thorax at about its height, where our
+# (SMPL-like) rest skeleton has the hips 56 deg below the pelvis and the collars 56 deg above
+# spine3. The two joints with several children (pelvis, spine3) would then be Kabsch fits of
+# geometry they cannot match (several cm off at the hips). So our hips are put a fraction of the
+# way out from the root, the pelvis up the root -> spine line, spine3 down the spine -> thorax
+# line and the collars a fraction of the way out to the shoulders, where our rest directions
+# have them (docs/retargeting.md "Human3.6M"; chosen on the published H36M skeleton).
+H36M_HIP_FRACTION = 0.6
+"""Our hip joint: this fraction of the way from the H36M root to its hip joint."""
+H36M_PELVIS_FRACTION = 0.5
+"""Our pelvis: this fraction of the way from the H36M root up to its spine joint."""
+H36M_SPINE_FRACTIONS = (0.35, 0.7)
+"""Our spine2 and spine3: these fractions of the way from the H36M spine joint to the thorax."""
+H36M_COLLAR_FRACTION = 0.3
+"""Our collar joints: this fraction of the way from the H36M thorax to the shoulder."""
+
+
+def _h36m_recipes(root: str, spine: str, thorax: str, head: str, limbs: Mapping[str, str]) -> dict:
+    """Our joints from Human3.6M keypoints (the 17-joint names or the 32-joint ones).
+
+    ``root``, ``spine``, ``thorax``, ``head``: the names of H36M's pelvis (Hips), spine (Spine1),
+    thorax (Neck) and head (Head, at the nose; not the head top); ``limbs``: canonical limb joint
+    name -> keypoint name (hips, knees, ankles, shoulders, elbows, wrists, and feet and hands
+    where the layout has them).
+    """
+    r, s, t = ((root, 1.0),), ((spine, 1.0),), ((thorax, 1.0),)
+    recipes = _limb_recipes(limbs)
+    for side in ("left", "right"):
+        recipes[f"{side}_hip"] = _lerp(r, ((limbs[f"{side}_hip"], 1.0),), H36M_HIP_FRACTION)
+        recipes[f"{side}_collar"] = _lerp(
+            t, ((limbs[f"{side}_shoulder"], 1.0),), H36M_COLLAR_FRACTION
+        )
     recipes |= {
-        "pelvis": pelvis,
-        "spine1": _lerp(pelvis, (("spine", 1.0),), 0.5),
-        "spine2": (("spine", 1.0),),
-        "spine3": _lerp((("spine", 1.0),), thorax, 0.5),
-        "neck": thorax,
-        "head": (("head", 1.0),),
-        "left_collar": _lerp(thorax, (("left_shoulder", 1.0),), f["collar"]),
-        "right_collar": _lerp(thorax, (("right_shoulder", 1.0),), f["collar"]),
+        "pelvis": _lerp(r, s, H36M_PELVIS_FRACTION),
+        "spine1": s,
+        "spine2": _lerp(s, t, H36M_SPINE_FRACTIONS[0]),
+        "spine3": _lerp(s, t, H36M_SPINE_FRACTIONS[1]),
+        "neck": t,
+        "head": ((head, 1.0),),
     }
+    return recipes
+
+
+def _h36m() -> KeypointLayout:
+    recipes = _h36m_recipes("hip", "spine", "thorax", "neck_nose", _LIMBS)
     return KeypointLayout("h36m17", H36M_NAMES, recipes)
+
+
+def _h36m32() -> KeypointLayout:
+    limbs = {}
+    for side in ("left", "right"):
+        limbs |= {
+            f"{side}_hip": f"{side}_up_leg",
+            f"{side}_knee": f"{side}_leg",
+            f"{side}_ankle": f"{side}_foot",
+            f"{side}_foot": f"{side}_toe_base",  # the ball of the foot
+            f"{side}_shoulder": f"{side}_arm",
+            f"{side}_elbow": f"{side}_fore_arm",
+            f"{side}_wrist": f"{side}_hand",
+            f"{side}_hand": f"{side}_wrist_end",  # 10-14 cm past the wrist
+        }
+    recipes = _h36m_recipes("hips", "spine1", "neck", "head", limbs)
+    return KeypointLayout("h36m32", H36M32_NAMES, recipes)
 
 
 def _ours() -> KeypointLayout:
@@ -364,7 +454,7 @@ def _ours() -> KeypointLayout:
 
 
 LAYOUTS: dict[str, KeypointLayout] = {
-    layout.name: layout for layout in (_ours(), _blazepose(), _coco(), _halpe(), _h36m())
+    layout.name: layout for layout in (_ours(), _blazepose(), _coco(), _halpe(), _h36m(), _h36m32())
 }
 
 

@@ -427,19 +427,68 @@ def retarget(bvh: BVH, options: RetargetOptions) -> RetargetResult:
     parents = np.array(skeleton.PARENTS[1:])
     bone_vec = rest_w[1:] - rest_w[parents]
     bone_lengths = np.linalg.norm(bone_vec, axis=-1)
-    short = [skeleton.JOINT_NAMES[i + 1] for i in np.flatnonzero(bone_lengths < 1e-4)]
-    if short:
-        raise InputError(
-            f"{bvh.path}: joint map '{options.map_name}' gives zero-length bone(s) ending at "
-            f"{', '.join(short)} (two canonical joints on the same source point)"
-        )
+    _check_bones(bone_lengths, f"{bvh.path}: joint map '{options.map_name}'")
 
     # Source global rotations in world axes: C R C^T.
     rot_w = np.einsum("ab,fjbc,dc->fjad", conv, src_rot, conv)
     twist_ref = _twist_reference(points, rot_w, bone_vec)
+    return _fit_subject_skeleton(target, bone_lengths, twist_ref, bvh.fps, options.map_name)
 
+
+def retarget_positions(
+    joints: np.ndarray, fps: float, map_name: str, source: str
+) -> RetargetResult:
+    """Retarget canonical joint positions of a source without rotations (Human3.6M's 3D
+    positions, ``physmotion.h36m``) onto the canonical skeleton.
+
+    Args:
+        joints: (F, 24, 3) the source's points mapped to our joints (world frame, metres; e.g.
+            by a :mod:`physmotion.layouts` layout).
+        fps: their frame rate; map_name: the map's name (reported); source: the file, for
+            error messages.
+
+    The subject's bone lengths are the median over frames of the mapped joints' distances
+    (exact for bones between points of one rigid source segment); rotations come from the
+    swing-twist IK with zero twist relative to the parent (positions carry no twist); GT =
+    forward kinematics, as for BVH sources (module docstring, steps 3-5).
+    """
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise InputError(f"{source}: expected (frames, 24, 3) joints, got {joints.shape}")
+    if joints.shape[0] < 2:
+        raise InputError(f"{source}: {joints.shape[0]} frame(s); at least 2 are needed")
+    if not np.isfinite(joints).all():
+        bad = np.flatnonzero(~np.isfinite(joints).all(axis=(1, 2)))
+        raise InputError(
+            f"{source}: non-finite joint positions in {bad.size} frame(s) (first: frame "
+            f"{bad[0]}); the file is corrupt or incomplete"
+        )
+    bone_lengths = np.median(skeleton.bone_lengths_from_joints(joints), axis=0)
+    _check_bones(bone_lengths, f"{source}: joint map '{map_name}'")
+    return _fit_subject_skeleton(joints, bone_lengths, None, fps, map_name)
+
+
+def _check_bones(bone_lengths: np.ndarray, where: str) -> None:
+    short = [skeleton.JOINT_NAMES[i + 1] for i in np.flatnonzero(bone_lengths < 1e-4)]
+    if short:
+        raise InputError(
+            f"{where} gives zero-length bone(s) ending at {', '.join(short)} (two canonical "
+            "joints on the same source point)"
+        )
+
+
+def _fit_subject_skeleton(
+    target: np.ndarray,
+    bone_lengths: np.ndarray,
+    twist_ref: np.ndarray | None,
+    fps: float,
+    map_name: str,
+) -> RetargetResult:
+    """Steps 4-5 of the module docstring: IK rotations of ``target`` (F, 24, 3) on the subject
+    skeleton ``bone_lengths``, GT = their forward kinematics, and its error."""
     joints_t = as_tensor(target)
-    glob = solve_global_rotations(joints_t, as_tensor(bone_lengths), as_tensor(twist_ref))
+    twist = None if twist_ref is None else as_tensor(twist_ref)
+    glob = solve_global_rotations(joints_t, as_tensor(bone_lengths), twist)
     local = quat_make_continuous(local_from_global(glob), dim=0)
     root_pos = joints_t[:, 0]
     fk_joints, fk_glob = forward_kinematics(
@@ -448,7 +497,7 @@ def retarget(bvh: BVH, options: RetargetOptions) -> RetargetResult:
     fk = fk_joints.numpy()
     error = np.linalg.norm(fk - target, axis=-1).mean(axis=0)
     return RetargetResult(
-        fps=bvh.fps,
+        fps=fps,
         root_pos=target[:, 0].copy(),
         root_quat=glob[:, 0].numpy(),
         local_quat=local.numpy(),
@@ -457,7 +506,7 @@ def retarget(bvh: BVH, options: RetargetOptions) -> RetargetResult:
         joints=fk,
         source_joints=target,
         error_per_joint=error,
-        map_name=options.map_name,
+        map_name=map_name,
     )
 
 

@@ -66,7 +66,9 @@ def video_span(info: VideoInfo, fps: float, start: int, stop: int) -> tuple[int,
 def _camera(
     dataset: Mapping[str, Any], camera_name: str, info: VideoInfo
 ) -> CalibratedCamera | None:
-    """The calibrated camera of a sequence, or None where the dataset has no calibration."""
+    """The calibrated camera of a sequence, or None where the dataset has no calibration
+    (``dataset["ground_shift_from"]``: an ingest artifact whose ``ground_shift_m`` lifts the
+    calibration's world into the ground truth's frame, Human3.6M)."""
     calibration = dataset.get("calibration")
     if not calibration:
         return None
@@ -75,7 +77,12 @@ def _camera(
             f"{info.path}: the dataset has a calibration file ({calibration}) but the sheet row "
             "has no `camera` column value naming this video's camera in it"
         )
-    cam = calibrated_camera(calibration, camera_name)
+    shift = 0.0
+    if dataset.get("ground_shift_from"):  # Human3.6M: the ground truth's ground placement
+        from physmotion.io.artifacts import Artifact
+
+        shift = float(Artifact(dataset["ground_shift_from"]).attrs.get("ground_shift_m", 0.0))
+    cam = calibrated_camera(calibration, camera_name, shift)
     cal_w, cal_h = cam.camera.image_size
     if (cal_w, cal_h) == (info.width, info.height):
         return cam
@@ -194,6 +201,8 @@ def make_video_keypoints_artifact(
         "calibrated" if calibrated is not None else "estimated from the floor",
     )  # fmt: skip
     distortion = calibrated.distortion if calibrated is not None else np.zeros(4)
+    # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
+    distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
     datasets = {
         "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
         "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
@@ -202,7 +211,7 @@ def make_video_keypoints_artifact(
         "camera/R": (camera.R, "1"),
         "camera/t": (camera.t, "m"),
         "camera/image_size": (np.asarray(camera.image_size, dtype=np.int64), "px"),
-        "camera/distortion": (np.asarray(distortion, dtype=np.float64), "OpenCV k1 k2 p1 p2"),
+        "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
         "video/frames": (dets.frames, "video frame index"),
         "video/image": (dets.image, "px (distorted, detector labels)"),
         "video/world": (dets.world, "m (detector's 3D, camera-aligned axes)"),

@@ -31,7 +31,7 @@ wildcard_constraints:
 
 # Dataset formats whose ingest.h5 is measured motion (ground truth). Chunks of other formats
 # (video, detections) get the plausibility metrics only and cannot feed synthesis.
-GROUND_TRUTH_FORMATS = ("bvh",)
+GROUND_TRUTH_FORMATS = ("bvh", "h36m")
 
 
 def has_ground_truth(dataset):

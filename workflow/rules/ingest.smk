@@ -1,5 +1,6 @@
 rule ingest:
-    """Parse one motion-capture file, retarget to the canonical skeleton, resample, cut a chunk."""
+    """Parse one motion-capture file (BVH, or a Human3.6M take: docs/datasets.md), retarget to
+    the canonical skeleton, resample, cut a chunk."""
     input:
         motion=lambda wc: chunk_row(wc)["path"],
     output:

@@ -28,36 +28,73 @@ def onnx_models(dataset):
     return dict(BLAZEPOSE_ONNX)
 
 
+def h36m_cameras_file(dataset):
+    """The Human3.6M camera file: the dataset's `cameras`, else the bundled calibration."""
+    return dataset.get("cameras") or os.path.join(workflow.basedir, "resources/h36m/cameras.json")
+
+
+def h36m_camera_name(wc):
+    """`<subject>/<camera id>`: the chunk's camera in the Human3.6M camera file."""
+    return f"{wc.subject}/{chunk_row(wc)['camera']}"
+
+
+def from_video(dataset):
+    """Keypoints from a pose model on video: format video, or h36m with a `backend`."""
+    return dataset["format"] == "video" or (dataset["format"] == "h36m" and bool(dataset.get("backend")))
+
+
 def keypoints_inputs(wc):
-    """Motion capture: the chunk's ground truth (backend `simulated`). Video: the video file
-    (and its calibration file, if the dataset has one)."""
+    """Motion capture: the chunk's ground truth (backend `simulated`; Human3.6M: and the camera
+    file, the subject's real camera). Video: the video file (and its calibration file, if the
+    dataset has one); Human3.6M with a `backend`: the take's video, the camera file and the
+    ground truth (whose ground placement the camera follows)."""
     dataset = config["datasets"][wc.dataset]
-    if dataset["format"] == "video":
-        inputs = {"video": chunk_row(wc)["path"]}
-        if dataset.get("calibration"):
-            inputs["calibration"] = dataset["calibration"]
+    if from_video(dataset):
+        if dataset["format"] == "h36m":
+            inputs = {
+                "video": chunk_row(wc)["video"],
+                "calibration": h36m_cameras_file(dataset),
+                "ingest": CHUNK_DIR.format(**wc) + "/ingest.h5",
+            }
+        else:
+            inputs = {"video": chunk_row(wc)["path"]}
+            if dataset.get("calibration"):
+                inputs["calibration"] = dataset["calibration"]
         if dataset.get("backend") == "onnx":
             inputs |= onnx_models(wc.dataset)
         return inputs
-    return {"ingest": CHUNK_DIR.format(**wc) + "/ingest.h5"}
+    inputs = {"ingest": CHUNK_DIR.format(**wc) + "/ingest.h5"}
+    if dataset["format"] == "h36m":  # the subject's real camera
+        inputs["cameras"] = h36m_cameras_file(dataset)
+    return inputs
 
 
 def keypoints_options(wc):
     dataset = config["datasets"][wc.dataset]
     section = config["keypoints"]
-    if dataset["format"] != "video":  # the video detectors' settings do not concern the simulator
+    if not from_video(dataset):  # the video detectors' settings do not concern the simulator
         section = {k: v for k, v in section.items() if k != "video"}
-    if dataset["format"] == "video" and dataset.get("backend") == "onnx":
+    if from_video(dataset) and dataset.get("backend") == "onnx":
         video = dict(section.get("video") or {})
         video["onnx"] = {**(video.get("onnx") or {}), **onnx_models(wc.dataset)}
         section = {**section, "video": video}
+    if dataset["format"] == "h36m" and not from_video(dataset):
+        # the subject's real camera (in the ingest's frame) instead of the virtual placement
+        camera = {"calibration": h36m_cameras_file(dataset), "name": h36m_camera_name(wc)}
+        section = {**section, "camera": camera}
     options = {**chunk_meta(wc), "keypoints": section, "fps": config["fps"]}
-    if dataset["format"] == "video":
+    if from_video(dataset):
         row = chunk_row(wc)
+        dataset_config = {k: dataset.get(k) for k in ("backend", "calibration", "focal_px")}
+        camera = row["camera"]
+        if dataset["format"] == "h36m":  # the subject's camera, in the ingest's frame
+            dataset_config["calibration"] = h36m_cameras_file(dataset)
+            dataset_config["ground_shift_from"] = CHUNK_DIR.format(**wc) + "/ingest.h5"
+            camera = h36m_camera_name(wc)
         options |= {
             "format": "video",
-            "dataset_config": {k: dataset.get(k) for k in ("backend", "calibration", "focal_px")},
-            "camera": row["camera"],
+            "dataset_config": dataset_config,
+            "camera": camera,
             "chunk_start": int(row["start"]),
             "chunk_stop": int(row["stop"]),
         }
@@ -65,9 +102,10 @@ def keypoints_options(wc):
 
 
 rule keypoints:
-    """Per-frame 2D + 3D keypoints with confidences: backend `simulated` (a virtual camera and a
-    monocular-detector noise model applied to the ground truth) for motion capture; `blazepose`
-    or `onnx` (a pose model on the frames, left/right flips repaired) for video."""
+    """Per-frame 2D + 3D keypoints with confidences: backend `simulated` (a virtual camera, or
+    Human3.6M's real one, and a monocular-detector noise model applied to the ground truth) for
+    motion capture; `blazepose` or `onnx` (a pose model on the frames, left/right flips
+    repaired) for video."""
     input:
         unpack(keypoints_inputs),
     output:

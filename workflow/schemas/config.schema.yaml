@@ -9,6 +9,7 @@ properties:
   chunk_frames: {type: integer, minimum: 1}
   min_frames: {type: integer, minimum: 2}
   torch_threads: {type: integer, minimum: 1, default: 1}
+  h36m_root: {type: ["string", "null"], default: null, description: "the Human3.6M folder of datasets of format h36m without a `root` (snakemake --config h36m_root=/path; README 'Reproducing the paper on Human3.6M')"}
 
   datasets:
     type: object
@@ -17,15 +18,42 @@ properties:
     additionalProperties:
       type: object
       additionalProperties: false
-      required: [format, root, sheet]
+      required: [format]
+      # every format but h36m (which finds its takes under h36m_root) names its root and sheet
+      if: {properties: {format: {const: h36m}}}
+      else: {required: [root, sheet]}
       properties:
-        format: {enum: [bvh, video], description: "bvh: motion capture (BVH, optionally .bvh.gz); video: monocular video files (docs/video.md)"}
-        root: {type: string, description: folder the sheet's `file` column is relative to}
-        sheet: {type: string, description: "TSV sample sheet: subject, sequence, action, file, split"}
+        format: {enum: [bvh, h36m, video], description: "bvh: motion capture (BVH, optionally .bvh.gz); h36m: Human3.6M's 3D positions (docs/datasets.md); video: monocular video files (docs/video.md)"}
+        root: {type: string, description: "folder the sheet's `file` column is relative to (h36m: default h36m_root)"}
+        sheet: {type: string, description: "TSV sample sheet: subject, sequence, action, file, split (h36m: generated, not given)"}
+        source: {enum: [auto, npz, cdf], default: auto, description: "h36m: VideoPose3D's data_3d_h36m.npz in the root, or the release's <subject>/MyPoseFeatures/D3_Positions/*.cdf (auto: the npz where it exists)"}
+        subjects:
+          type: array
+          items: {type: string, pattern: "^S[0-9]+$"}
+          minItems: 1
+          default: [S9, S11]
+          description: "h36m: the subjects whose takes are fitted"
+        actions:
+          type: array
+          items: {type: string}
+          minItems: 1
+          description: "h36m: the actions whose takes are fitted (Human3.6M names: Directions, ..., TakingPhoto, WalkDog; default: the paper's ten)"
+        exclude:
+          type: array
+          items: {type: string}
+          default: ["S11/Directions"]
+          description: "h36m: takes left out, as subject/take (default: S11's Directions, whose video is corrupt)"
+        train_subjects:
+          type: array
+          items: {type: string}
+          default: []
+          description: "h36m: subjects marked split = train (the others are val)"
+        camera: {enum: ["54138969", "55011271", "58860488", "60457274"], default: "54138969", description: "h36m: the monocular view (the simulated detections use its calibration; videos S9/Videos/<take>.<camera>.mp4)"}
+        cameras: {type: string, description: "h36m: the camera calibration JSON (default: the bundled resources/h36m/cameras.json)"}
         enabled: {type: boolean, default: true}
         ground_offset_m: {type: number, default: 0.0}
         fit: {type: boolean, default: true, description: "false: only the priors learn from this dataset (no fits, tables or plots of its chunks)"}
-        backend: {enum: [blazepose, onnx], description: "video: the pose detector (keypoints.video.<backend> has its options)"}
+        backend: {enum: [blazepose, onnx], description: "video: the pose detector (keypoints.video.<backend> has its options); h36m: the same on the release's videos <subject>/Videos/<take>.<camera>.mp4 (absent: detections simulated through the real camera)"}
         calibration: {type: string, description: "video: a Pose2Sim calibration TOML (z-up scene frame); the sheet column `camera` names the table"}
         focal_px: {type: number, exclusiveMinimum: 0, description: "video without calibration: focal length (default: the larger image side)"}
         reference_views:
