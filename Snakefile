@@ -25,6 +25,23 @@ include: "workflow/rules/synthesis.smk"  # after evaluate (its motion stages)
 include: "workflow/rules/video.smk"
 
 
+# On a cluster (docs/cluster.md "Jobs"): every grouped job takes one group slot and a group
+# job has one (profiles/slurm: resources group_slots=1), so the stages of one group job run
+# one after the other on one core instead of asking for a core each; "local": counted per
+# group job, not across the jobs in flight.
+resource_scopes:
+    group_slots="local",
+
+
+# ... and these few-second aggregations run on the submitting host.
+localrules:
+    shape_space,
+    estimation_tables,
+    report_tables,
+    synthesis_table,
+    video_reference_table,
+
+
 rule all:
     default_target: True
     input:

@@ -12,6 +12,8 @@ dependencies:
   - pip:
       - torch==2.13.0
       - snakemake[reports]==9.27.1
+      - snakemake-executor-plugin-slurm==2.8.0
+      - snakemake-executor-plugin-slurm-jobstep==0.6.1
       - numpy==2.4.6
       - scipy==1.17.1
       - pandas==3.1.2

@@ -1,6 +1,7 @@
 # Input functions over the sample sheets, config validation, shared wildcard constraints.
 import sys
 
+from physmotion import cluster as cluster_model
 from physmotion.config import ConfigError, evaluation_rates, load_schema, validate_config
 from physmotion.dag import build_chunk_table, enabled_datasets, fitted_datasets
 from physmotion.detections import noise_params
@@ -113,3 +114,46 @@ def train_ingest_inputs(datasets, section, first_chunk_only=False):
         f"{R}/{d}/{s}/{q}/{c}/ingest.h5"
         for d, s, q, c in rows[["dataset", "subject", "sequence", "chunk"]].itertuples(index=False)
     ]
+
+
+# Cluster resources (docs/cluster.md "Resources"): mem_mb and runtime (minutes) of every job
+# from the measured model of physmotion.cluster, grown with the attempt; gpu where a stage
+# can use one. Local runs only schedule by threads (1 per job), so these change nothing there.
+def chunk_frames(wc):
+    row = chunk_row(wc)
+    return int(row["stop"]) - int(row["start"])
+
+
+def _chunk_request(model, wc, attempt):
+    frames = chunk_frames(wc)
+    render = config.get("render") or {}
+    max_s = float(render.get("max_seconds", 20) or 0)
+    work = cluster_model.work_frames(
+        model,
+        frames,
+        kinfit_iterations=config["kinfit"].get("iterations", cluster_model.KINFIT_ITERATIONS),
+        physfit_iterations=config["physfit"].get("iterations", 500),
+        force_warmup_iterations=config["physfit"].get("force_warmup_iterations", 100),
+        render_frames=min(frames, max_s * config["fps"]) if max_s > 0 else frames,
+        render_fps=render.get("fps", cluster_model.RENDER_FPS),
+    )
+    return cluster_model.request(model, frames, work=work, attempt=attempt)
+
+
+def chunk_resources(model):
+    """Resources of a per-chunk rule's job, from the chunk's frames and the fit settings;
+    `model` names the rule's model (physmotion.cluster.MODELS) or is a function of the
+    wildcards that does."""
+    name = model if callable(model) else (lambda wc: model)
+    return {
+        "mem_mb": lambda wc, attempt: _chunk_request(name(wc), wc, attempt)["mem_mb"],
+        "runtime": lambda wc, attempt: _chunk_request(name(wc), wc, attempt)["runtime"],
+    }
+
+
+def job_resources(model, frames=0, work=None):
+    """Resources of a job that is not per chunk (priors, tables, synthesis, conversions)."""
+    return {
+        "mem_mb": lambda wc, attempt: cluster_model.request(model, frames, work, attempt)["mem_mb"],
+        "runtime": lambda wc, attempt: cluster_model.request(model, frames, work, attempt)["runtime"],
+    }

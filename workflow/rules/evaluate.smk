@@ -20,6 +20,10 @@ rule evaluate:
         BENCH_DIR + "/evaluate.tsv"
     params:
         options=lambda wc: {**chunk_meta(wc), "stages": EVALUATED_STAGES, "evaluate": config["evaluate"]},
+    group: "physfit"
+    resources:
+        **chunk_resources("evaluate"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/evaluate.py"
@@ -45,6 +49,8 @@ rule estimation_tables:
             "evaluate": config["evaluate"],
             "stages": EVALUATED_STAGES,
         },
+    resources:
+        **job_resources("estimation_tables"),
     threads: 1
     script:
         "../../scripts/estimation_tables.py"

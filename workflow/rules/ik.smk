@@ -10,6 +10,10 @@ rule ik:
         BENCH_DIR + "/ik.tsv"
     params:
         options=lambda wc: {**chunk_meta(wc), "ik": config["ik"], "fps": config["fps"]},
+    group: "prep"
+    resources:
+        **chunk_resources("ik"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/ik.py"

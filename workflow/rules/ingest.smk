@@ -20,6 +20,10 @@ rule ingest:
             "chunk_stop": int(chunk_row(wc)["stop"]),
             "min_frames": config["min_frames"],
         },
+    group: "prep"
+    resources:
+        **chunk_resources("ingest"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/ingest.py"

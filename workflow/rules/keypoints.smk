@@ -15,6 +15,8 @@ rule blazepose_onnx:
         python=sys.executable,
         script=os.path.join(workflow.basedir, "scripts", "convert_blazepose_onnx.py"),
         out_dir=R + "/models",
+    resources:
+        **job_resources("blazepose_onnx"),
     shell:
         "{params.python:q} {params.script:q} --out-dir {params.out_dir:q} > {log:q} 2>&1"
 
@@ -116,6 +118,12 @@ rule keypoints:
         BENCH_DIR + "/keypoints.tsv"
     params:
         options=keypoints_options,
+    group: "prep"
+    resources:
+        **chunk_resources(
+            lambda wc: "keypoints_video" if from_video(config["datasets"][wc.dataset]) else "keypoints"
+        ),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/keypoints.py"

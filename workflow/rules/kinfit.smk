@@ -14,6 +14,8 @@ rule kinfit:
         BENCH_DIR + "/kinfit.tsv"
     params:
         options=lambda wc: {**chunk_meta(wc), "kinfit": config["kinfit"], "fps": config["fps"]},
+    resources:
+        **chunk_resources("kinfit"),
     threads: 1
     script:
         "../../scripts/kinfit.py"

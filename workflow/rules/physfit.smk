@@ -24,6 +24,10 @@ rule physfit:
             "kinfit": config["kinfit"],
             "fps": config["fps"],
         },
+    group: "physfit"
+    resources:
+        **chunk_resources("physfit"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/physfit.py"
@@ -53,6 +57,8 @@ rule physfit_no_dynamics:
             "kinfit": config["kinfit"],
             "fps": config["fps"],
         },
+    resources:
+        **chunk_resources("physfit_no_dynamics"),
     threads: 1
     script:
         "../../scripts/physfit.py"

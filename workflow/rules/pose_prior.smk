@@ -1,6 +1,12 @@
 # The GMM pose prior over joint rotations, fitted on the train subjects' ground truth.
 POSE_PRIOR_DATASETS = prior_datasets("pose_prior")
 POSE_PRIOR = R + "/priors/pose_prior.h5"
+# its EM's cost scales with the train frames (cluster resources, docs/cluster.md)
+POSE_PRIOR_FRAMES = int(
+    CHUNKS[CHUNKS["dataset"].isin(POSE_PRIOR_DATASETS) & (CHUNKS["split"] == "train")]
+    .eval("stop - start")
+    .sum()
+)
 
 
 rule pose_prior:
@@ -18,6 +24,8 @@ rule pose_prior:
             "pose_prior": {k: v for k, v in config["pose_prior"].items() if k != "datasets"},
             "datasets": POSE_PRIOR_DATASETS,
         },
+    resources:
+        **job_resources("pose_prior", frames=POSE_PRIOR_FRAMES),
     threads: 1
     script:
         "../../scripts/pose_prior.py"

@@ -58,6 +58,10 @@ rule plots:
             **chunk_meta(wc),
             "evaluate": {k: v for k, v in config["evaluate"].items() if k.startswith("contact_")},
         },
+    group: "physfit"
+    resources:
+        **chunk_resources("plots"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/plots.py"
@@ -82,6 +86,8 @@ rule report_tables:
         R + "/benchmarks/{dataset}/report_tables.tsv"
     params:
         options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"]},
+    resources:
+        **job_resources("report_tables"),
     threads: 1
     script:
         "../../scripts/report_tables.py"
@@ -129,6 +135,10 @@ rule render:
         BENCH_DIR + "/render.tsv"
     params:
         options=lambda wc: render_config(),
+    group: "physfit"
+    resources:
+        **chunk_resources("render"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/render.py"
@@ -148,6 +158,10 @@ rule export:
         BENCH_DIR + "/export.tsv"
     params:
         options=lambda wc: export_config(),
+    group: "physfit"
+    resources:
+        **chunk_resources("export"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/export.py"

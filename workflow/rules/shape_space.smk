@@ -16,6 +16,8 @@ rule shape_space:
         R + "/benchmarks/priors/shape_space.tsv"
     params:
         options={"shape_space": config["shape_space"], "datasets": SHAPE_SPACE_DATASETS, "fps": config["fps"]},
+    resources:
+        **job_resources("shape_space"),
     threads: 1
     script:
         "../../scripts/shape_space.py"

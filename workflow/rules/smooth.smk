@@ -10,6 +10,10 @@ rule smooth:
         BENCH_DIR + "/smooth.tsv"
     params:
         options=lambda wc: {**chunk_meta(wc), "smooth": config["smooth"], "fps": config["fps"]},
+    group: "prep"
+    resources:
+        **chunk_resources("smooth"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/smooth.py"

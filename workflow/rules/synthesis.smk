@@ -15,6 +15,13 @@ SYNTHESIS_THRESHOLD = float(SYNTHESIS.get("threshold", 0.5))
 SYN_DIR = R + "/synthesis"
 SYN_LOG = R + "/logs/synthesis"
 SYN_BENCH = R + "/benchmarks/synthesis"
+# Cluster resources of one training (docs/cluster.md): its time scales with the windows drawn
+# over all epochs; a GPU only where synthesis.train.device is cuda (auto: none requested).
+DLOW_TRAIN_WINDOWS = (
+    SYNTHESIS_TRAIN.vae_epochs * SYNTHESIS_TRAIN.vae_samples_per_epoch
+    + SYNTHESIS_TRAIN.dlow_epochs * SYNTHESIS_TRAIN.dlow_samples_per_epoch
+)
+DLOW_TRAIN_GPUS = 1 if SYNTHESIS_TRAIN.device == "cuda" else 0
 # Only datasets with ground truth (GROUND_TRUTH_FORMATS, common.smk) can train and evaluate
 # synthesis (a video dataset has no ground-truth val motion).
 
@@ -97,6 +104,8 @@ rule synthesis_dataset:
             "val_stride": SYNTHESIS.get("val_stride", 25),
             "fps": config["fps"],
         },
+    resources:
+        **job_resources("synthesis_dataset"),
     threads: 1
     script:
         "../../scripts/synthesis_dataset.py"
@@ -122,6 +131,11 @@ rule dlow_train:
             "train": SYNTHESIS_TRAIN.as_dict(),
             "checkpoints": synthesis_run_dir(wc) + "/checkpoints",
         },
+    group: "dlow"
+    resources:
+        **job_resources("dlow_train", work=DLOW_TRAIN_WINDOWS),
+        gpu=DLOW_TRAIN_GPUS,
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/dlow_train.py"
@@ -146,6 +160,10 @@ rule synthesis_evaluate:
             "samples": SYNTHESIS_SAMPLES,
             "threshold": SYNTHESIS_THRESHOLD,
         },
+    group: "dlow"
+    resources:
+        **job_resources("synthesis_evaluate"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/synthesis_evaluate.py"
@@ -165,6 +183,10 @@ rule synthesis_onnx:
         SYN_BENCH + "/{source}/seed{seed}/synthesis_onnx.tsv"
     params:
         options=lambda wc: {"seed": int(wc.seed), "tolerance": 1e-4},
+    group: "dlow"
+    resources:
+        **job_resources("synthesis_onnx"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/synthesis_onnx.py"
@@ -200,6 +222,8 @@ rule synthesis_table:
             "samples": SYNTHESIS_SAMPLES,
             "threshold": SYNTHESIS_THRESHOLD,
         },
+    resources:
+        **job_resources("synthesis_table"),
     threads: 1
     script:
         "../../scripts/synthesis_table.py"
@@ -229,6 +253,10 @@ rule synthesis_plot:
             "samples": SYNTHESIS_SAMPLES,
             "windows": SYNTHESIS.get("plot_windows", 3),
         },
+    group: "dlow"
+    resources:
+        **job_resources("synthesis_plot"),
+        group_slots=1,
     threads: 1
     script:
         "../../scripts/synthesis_plot.py"

@@ -43,6 +43,8 @@ rule video_reference:
         # this Python and the workflow's own script, whatever the working directory
         python=sys.executable,
         script=os.path.join(workflow.basedir, "scripts", "video_reference.py"),
+    resources:
+        **job_resources("video_reference"),
     threads: 1
     shell:
         "{params.python:q} {params.script:q} --videos {input.videos:q} --calibration {input.calibration:q}"
@@ -83,6 +85,8 @@ rule video_reference_table:
             "stages": REFERENCE_STAGES,
             "views": config["datasets"][wc.dataset]["reference_views"],
         },
+    resources:
+        **job_resources("video_reference_table"),
     threads: 1
     script:
         "../../scripts/video_reference_table.py"
