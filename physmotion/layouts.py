@@ -345,12 +345,18 @@ H36M32_NAMES: tuple[str, ...] = (
 )
 
 
-def _blazepose() -> KeypointLayout:
+def _ear_layout_recipes() -> dict[str, Recipe]:
+    """The limbs, the torso and the mid-ear head of a layout with ears, hips and shoulders
+    (BlazePose, COCO, HALPE)."""
     recipes = _limb_recipes(_LIMBS)
-    recipes |= _torso_recipes(
-        "left_hip", "right_hip", "left_shoulder", "right_shoulder", _mean("left_ear", "right_ear")
-    )
-    recipes["head"] = _mean("left_ear", "right_ear")
+    head = _mean("left_ear", "right_ear")
+    recipes |= _torso_recipes("left_hip", "right_hip", "left_shoulder", "right_shoulder", head)
+    recipes["head"] = head
+    return recipes
+
+
+def _blazepose() -> KeypointLayout:
+    recipes = _ear_layout_recipes()
     for side in ("left", "right"):
         recipes[f"{side}_foot"] = _lerp(
             ((f"{side}_heel", 1.0),), ((f"{side}_foot_index", 1.0),), BALL_OF_FOOT
@@ -360,19 +366,12 @@ def _blazepose() -> KeypointLayout:
 
 
 def _coco() -> KeypointLayout:
-    recipes = _limb_recipes(_LIMBS)
-    head = _mean("left_ear", "right_ear")
-    recipes |= _torso_recipes("left_hip", "right_hip", "left_shoulder", "right_shoulder", head)
-    recipes["head"] = head
-    return KeypointLayout("coco17", COCO_NAMES, recipes)
+    return KeypointLayout("coco17", COCO_NAMES, _ear_layout_recipes())
 
 
 def _halpe() -> KeypointLayout:
-    recipes = _limb_recipes(_LIMBS)
-    head = _mean("left_ear", "right_ear")
     # Halpe's `hip` is the mid-hip, below our pelvis: the torso line gives the pelvis instead
-    recipes |= _torso_recipes("left_hip", "right_hip", "left_shoulder", "right_shoulder", head)
-    recipes["head"] = head
+    recipes = _ear_layout_recipes()
     for side in ("left", "right"):
         toes = _mean(f"{side}_big_toe", f"{side}_small_toe")
         recipes[f"{side}_foot"] = _lerp(((f"{side}_heel", 1.0),), toes, BALL_OF_FOOT)
