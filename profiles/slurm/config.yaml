@@ -16,6 +16,12 @@ keep-going: true              # the other chunks go on when one chunk's job fail
 rerun-incomplete: true        # a job interrupted mid-write is re-run (artifacts are atomic anyway)
 printshellcmds: true
 show-failed-logs: true
+# Job states from squeue, not sacct: sacct reports a scancelled job as "CANCELLED by <uid>",
+# which plugin 2.8.0 does not recognise (it would wait for that job forever; docs/cluster.md).
+# squeue needs SLURM's MinJobAge (default 300 s) above 3x the first status check interval
+# (40 s), else the plugin falls back to sacct by itself. Accounting (slurmdbd) is still used
+# to check the account.
+slurm-status-command: squeue
 local-cores: 1                # the few-second table jobs (localrules) run on the login node
 resources:
   group_slots: 1              # one stage at a time inside a group job: one core (Snakefile)

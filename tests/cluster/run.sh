@@ -17,7 +17,8 @@
 # 4. stops every daemon it started (also on failure) and removes the temp folder on success.
 #
 # Environment: PYTHON (the interpreter with physmotion and the pins, default: the repo's .venv,
-# else python3), KEEP=1 keeps the temp folder, SLURM_TEST_PORT_BASE (default 16817).
+# else python3), KEEP=1 keeps the temp folder, SLURM_TEST_PORT_BASE (default 16817),
+# STEP_TIMEOUT (seconds per Snakemake run, default 1200).
 set -euo pipefail
 export LC_ALL=C   # sort and join agree on the order
 
@@ -26,7 +27,9 @@ HERE=$REPO/tests/cluster
 if [[ -z ${PYTHON:-} ]]; then
     if [[ -x $REPO/.venv/bin/python ]]; then PYTHON=$REPO/.venv/bin/python; else PYTHON=$(command -v python3); fi
 fi
-SNAKEMAKE=("$PYTHON" -m snakemake -s "$REPO/Snakefile")
+# every Snakemake run is bounded (a plugin waiting for a job state that never comes fails the
+# test instead of hanging it)
+SNAKEMAKE=(timeout -k 30 "${STEP_TIMEOUT:-1200}" "$PYTHON" -m snakemake -s "$REPO/Snakefile")
 ((EUID == 0)) || { echo "tests/cluster/run.sh: run as root (it installs and starts SLURM)" >&2; exit 2; }
 "$PYTHON" -c "import physmotion, snakemake_executor_plugin_slurm" 2>/dev/null || {
     echo "tests/cluster/run.sh: $PYTHON lacks physmotion or the SLURM executor plugin" \
@@ -118,8 +121,8 @@ nice -n 10 "${SNAKEMAKE[@]}" --directory "$WORK/cluster" "${CONFIG[@]}" --profil
 CLUSTER_S=$((SECONDS - t))
 "$PYTHON" "$HERE/compare_results.py" "$WORK/local/results" "$WORK/cluster/results" \
     || { _log "SLURM results differ from the local run's"; exit 1; }
-SUBMITTED=$(grep -c "external jobid" "$WORK/cluster.log" || true)
-_log "SLURM jobs of that run (sacct):"
+SUBMITTED=$(grep -c "submitted with SLURM jobid" "$WORK/cluster.log" || true)
+_log "SLURM jobs of that run (sacct: id|comment = rule or group|state|CPUs|memory|time limit|elapsed):"
 sacct -X -n -P -S "now-1hours" -o JobID,Comment%60,State,AllocCPUS,ReqMem,Timelimit,Elapsed \
     | sed 's/^/    /' >&2
 
@@ -152,6 +155,8 @@ for _ in $(seq 1800); do   # 0.2 s steps: up to 6 minutes
 done
 [[ -n $VICTIM ]] || { _log "no running physics fit seen to cancel"; tail -n 40 "$WORK/cancel1.log"; exit 1; }
 _log "scancel $VICTIM (physfit of $CHUNK running)"
+sleep 1
+_log "its physfit.log then: $(tail -n 1 "$WORK/cancel/results/logs/$CHUNK/physfit.log" | cut -c1-150)"
 RC1=0
 wait "$RUN1_PID" || RC1=$?
 STATE=$(sacct -X -n -P -j "$VICTIM" -o State | head -n 1)
@@ -177,8 +182,17 @@ KEPT=$(wc -l <"$WORK/before.txt")
 ((CHANGED == 0)) || { _log "the re-run rewrote $CHANGED finished artifacts"; exit 1; }
 MISSING=$(join -v 1 -j 1 "$WORK/before.txt" "$WORK/after.txt" | wc -l)
 ((MISSING == 0)) || { _log "$MISSING artifacts vanished in the re-run"; exit 1; }
-RERUN_JOBS=$(sed -n '/^Job stats:/,/^total/p' "$WORK/cancel2.log" | awk 'NF == 2 && $2 ~ /^[0-9]+$/' \
-    | paste -sd' ')
+# the re-run's jobs (its Job stats): the cancelled group job's stages and the tables only
+RERUN_JOBS=$(sed -n '/^Job stats:/,/^total/p' "$WORK/cancel2.log" \
+    | awk 'NF == 2 && $2 ~ /^[0-9]+$/ && $1 != "total" {print $1 "=" $2}' | sort -u | paste -sd' ')
+for entry in $RERUN_JOBS; do
+    case ${entry%%=*} in
+        physfit | evaluate | plots | render | export | estimation_tables | report_tables | all) ;;
+        *) _log "the re-run ran ${entry%%=*} again (jobs: $RERUN_JOBS)"; exit 1 ;;
+    esac
+done
+[[ " $RERUN_JOBS " == *" physfit=1 "* ]] || { _log "the re-run did not redo one physics fit: $RERUN_JOBS"; exit 1; }
+RERUN_SUBMITTED=$(grep -c "submitted with SLURM jobid" "$WORK/cancel2.log" || true)
 STRAY=$(find "$WORK/cancel/results" -name '.*.tmp' | wc -l)
 ((STRAY == 0)) || { _log "stray temporary files after the re-run"; exit 1; }
 "$PYTHON" "$HERE/compare_results.py" "$WORK/local/results" "$WORK/cancel/results" \
@@ -189,9 +203,10 @@ STRAY=$(find "$WORK/cancel/results" -name '.*.tmp' | wc -l)
 OK=1
 cat >&2 <<EOF
 [cluster] PASSED in $((SECONDS - T0)) s ($(sinfo -V), node $(hostname -s), $(nproc) CPUs)
-  small config: local run $LOCAL_S s (--cores 2); SLURM run $CLUSTER_S s, $SUBMITTED jobs submitted;
+  small config: local run $LOCAL_S s (--cores 2); SLURM run $CLUSTER_S s, $SUBMITTED SLURM jobs;
   artifacts equal (tests/cluster/compare_results.py, tolerance 1e-6).
-  cancel: job $VICTIM scancelled while the physics fit of $CHUNK ran -> $STATE, first run exit $RC1,
-  no physfit.h5 and no temporary file kept; the re-run (jobs: $RERUN_JOBS) left all $KEPT earlier
-  files untouched (mtimes), finished the workflow, equal to the local run; nothing left to do.
+  cancel: job $VICTIM scancelled while the physics fit of $CHUNK ran -> $STATE; first run exit $RC1;
+  no physfit.h5 and no temporary file kept. The re-run ($RERUN_SUBMITTED SLURM job; $RERUN_JOBS)
+  left all $KEPT earlier files untouched (mtimes), finished the workflow, equal to the local
+  run; a third run has nothing to do.
 EOF
