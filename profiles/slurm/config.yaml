@@ -3,7 +3,7 @@
 # run from the login node in the activated environment (envs/requirements.txt or
 # envs/physmotion.yaml, with `pip install -e .`), on a file system the compute nodes share.
 # Needs the SLURM executor plugin, pinned in envs/requirements.txt
-# (snakemake-executor-plugin-slurm; it reads job states with sacct, i.e. SLURM accounting).
+# (snakemake-executor-plugin-slurm), and SLURM accounting (slurmdbd: sacct, sacctmgr).
 # Each job's cores, memory and time come from the rules (threads; resources mem_mb and
 # runtime from the measured model in physmotion/cluster.py); the per-chunk stages are
 # grouped into a few jobs per chunk (docs/cluster.md "Jobs").
@@ -36,7 +36,10 @@ default-resources:
   mem_mb: 1000
   runtime: 30
 # Per-rule overrides, e.g. DLow's training on a GPU partition with synthesis.train.device:
-# cuda (which requests one GPU per training job):
+# cuda (which requests one GPU per training job). The four rules of group dlow share one job,
+# whose partition is one of theirs: give all four the same.
 # set-resources:
-#   dlow_train:
-#     slurm_partition: "'gpu'"
+#   dlow_train: {slurm_partition: "'gpu'"}
+#   synthesis_evaluate: {slurm_partition: "'gpu'"}
+#   synthesis_onnx: {slurm_partition: "'gpu'"}
+#   synthesis_plot: {slurm_partition: "'gpu'"}

@@ -43,9 +43,14 @@ source "$HERE/slurm.sh"
 WORK=$(mktemp -d /tmp/physmotion-cluster.XXXXXX)
 chmod 755 "$WORK"   # munged and MariaDB run as their own users below it
 OK=0
+RUN1_PID=""
 cleanup() {
     local rc=$?
-    # jobs of ours still queued or running (a failed step), then the daemons
+    # a Snakemake run of ours still going (a failed step), its jobs, then the daemons
+    if [[ -n ${RUN1_PID:-} ]] && kill -0 "$RUN1_PID" 2>/dev/null; then
+        kill -TERM "$RUN1_PID" 2>/dev/null || true
+        wait "$RUN1_PID" 2>/dev/null || true
+    fi
     if [[ -n ${SLURM_CONF:-} ]] && command -v scancel >/dev/null; then
         scancel --user="$(id -un)" >/dev/null 2>&1 || true
     fi

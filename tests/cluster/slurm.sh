@@ -78,6 +78,11 @@ slurm_up() {
     mkdir -p "$SLURM_TEST_ETC"
 
     # munge: a private daemon on its own socket (the host's key, created by the package)
+    if [[ ! -s /etc/munge/munge.key ]]; then
+        mungekey --create --keyfile=/etc/munge/munge.key
+        chown munge:munge /etc/munge/munge.key
+        chmod 600 /etc/munge/munge.key
+    fi
     chown munge:munge "$SLURM_DIR/munge"
     chmod 755 "$SLURM_DIR/munge"   # munged: its socket folder must be reachable by all
     _start munged "$SLURM_DIR/munge/munged.pid" \
