@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import tomllib
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -61,7 +62,9 @@ class CalibratedCamera:
         return uv.reshape((*pts.shape[:-1], 2))
 
 
-def _matrix(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+def numeric_field(table: Any, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+    """``table[key]`` as a float64 array of ``shape``; ``InputError`` naming ``where`` and the
+    key if it is missing, not numeric or of another shape (calibration files)."""
     try:
         value = np.asarray(table[key], dtype=np.float64)
     except KeyError:
@@ -89,11 +92,11 @@ def read_pose2sim_toml(path: str | os.PathLike) -> dict[str, CalibratedCamera]:
         if table_name == "metadata" or not isinstance(table, dict):
             continue
         where = f"{path} [{table_name}]"
-        size = _matrix(table, "size", (2,), where)
-        K = _matrix(table, "matrix", (3, 3), where)
+        size = numeric_field(table, "size", (2,), where)
+        K = numeric_field(table, "matrix", (3, 3), where)
         dist = np.asarray(table.get("distortions", [0.0, 0.0, 0.0, 0.0]), dtype=np.float64)
-        rvec = _matrix(table, "rotation", (3,), where)
-        t = _matrix(table, "translation", (3,), where)
+        rvec = numeric_field(table, "rotation", (3,), where)
+        t = numeric_field(table, "translation", (3,), where)
         if table.get("fisheye", False):
             raise InputError(f"{where}: fisheye calibrations are not supported")
         R, _ = cv2.Rodrigues(rvec)

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from physmotion.calibration import CalibratedCamera
+from physmotion.calibration import CalibratedCamera, numeric_field
 from physmotion.camera import Camera
 from physmotion.errors import InputError
 from physmotion.rotations import as_tensor, quat_to_matrix
@@ -145,15 +145,7 @@ def read_cameras(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def _vector(table: Mapping[str, Any], key: str, n: int, where: str) -> np.ndarray:
-    try:
-        value = np.asarray(table[key], dtype=np.float64)
-    except KeyError:
-        raise InputError(f"{where}: missing `{key}`") from None
-    except (TypeError, ValueError):
-        raise InputError(f"{where}: `{key}` is not numeric") from None
-    if value.shape != (n,):
-        raise InputError(f"{where}: `{key}` has shape {value.shape}, expected ({n},)")
-    return value
+    return numeric_field(table, key, (n,), where)
 
 
 def h36m_camera(
