@@ -21,6 +21,7 @@ include: "workflow/rules/kinfit.smk"  # after shape_space and pose_prior (their 
 include: "workflow/rules/physfit.smk"
 include: "workflow/rules/evaluate.smk"  # after physfit (its ablations)
 include: "workflow/rules/report.smk"
+include: "workflow/rules/grf.smk"  # after evaluate and report (chunk_labels)
 include: "workflow/rules/synthesis.smk"  # after evaluate (its motion stages)
 include: "workflow/rules/video.smk"
 
@@ -38,6 +39,8 @@ localrules:
     shape_space,
     estimation_tables,
     report_tables,
+    grf_table,
+    grf_report_table,
     synthesis_table,
     video_reference_table,
 
@@ -53,6 +56,7 @@ rule all:
         all_dataset_tables(),
         all_chunk_plots(),
         all_report_tables(),
+        all_grf_outputs(),
         all_chunk_renders(),
         all_chunk_exports(),
         all_synthesis_outputs(),

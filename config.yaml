@@ -82,6 +82,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   tolerance_change: 1.0e-9
   knot_every: 8               # frames between spline knots
   base: spline                # offsets from the least-squares spline of the smoothed motion (spline | smooth)
+  body: shape_space           # the learned shape space, or detected: the input motion's proportions, free size (metric 3D, e.g. a TRC)
   beta_init: detections       # initial shape from the 3D detections' bone lengths (detections | zero)
   beta_init_max_std: 3.0
   beta_prior_center: detections   # shape prior centred on that body (detections | mean)
@@ -94,6 +95,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   weights:                    # SI units (docs/losses.md); Table 6 values except where tuned on train (docs/kinfit.md)
     w_2d: 1.0e-3
     w_3d: 0.5
+    w_world3d: 100.0          # world-frame 3D term of camera-less 3D detections (backend trajectory), not in the paper
     w_scale: 1.0e-3
     w_beta: 0.5               # Table 6: 5e-3; here the prior is centred on the detected body
     w_gmm: 2.5e-3
@@ -132,6 +134,12 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
     w_cap: 0.1                # not in Table 6
   kinematic_weights:          # overrides of kinfit.weights for this stage
     w_ground: 0.0             # the contact and penetration terms hold the feet to the floor instead
+
+grf:                          # estimated vs measured ground reaction forces, where a sheet row names a `forces` file (docs/forces.md)
+  stance_force_N: 20.0        # a measured foot is in stance above this
+  contact_height_m: 0.1       # kinematic contact (scored frames on the ground truth; the baselines):
+  contact_speed_mps: 1.0      #   lowest contact point under 10 cm and slower than 1 m/s
+  com_lowpass_hz: 6.0         # centre of mass low-passed before its second differences
 
 evaluate:                     # metrics (docs/metrics.md)
   contact_height_m: 0.03      # GT contact label: contact point under 3 cm above the ground ...

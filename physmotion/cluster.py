@@ -59,11 +59,15 @@ MODELS: dict[str, Model] = {
     "plots": Model(4.2, 0.3, 350, 3),
     "render": Model(3.6, 11.2, 520, 20),
     "export": Model(1.7, 0.1, 265, 6),
+    # not benchmarked: one 119-frame chunk by hand (2.5 s imports, 0.35 s work, 380 MB)
+    "grf_compare": Model(4.2, 3.0, 380, 5),
     # per dataset or run (largest measured job; pose_prior per 1000 train frames)
     "shape_space": Model(1.7, 0.0, 240),
     "pose_prior": Model(2.9, 1.66, 310, 12.5),
     "estimation_tables": Model(3.0, 0.0, 320),
     "report_tables": Model(2.8, 0.0, 305),
+    "grf_table": Model(3.0, 0.0, 320),  # not benchmarked: as estimation_tables
+    "grf_report_table": Model(2.8, 0.0, 305),  # not benchmarked: as report_tables
     "synthesis_dataset": Model(4.9, 0.0, 940),
     # per 1000 training windows drawn (vae_epochs x vae_samples_per_epoch + dlow_epochs x
     # dlow_samples_per_epoch) on one CPU thread; a GPU is faster (not measured here)

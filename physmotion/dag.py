@@ -36,6 +36,10 @@ def sequence_frames(path: str, fmt: str, options: Mapping[str, Any], fps: float)
         from physmotion.video_keypoints import video_frame_count
 
         return video_frame_count(path, fps)
+    if fmt == "trc":
+        from physmotion.ingest import sequence_frame_count
+
+        return sequence_frame_count(path, options, fps)
     if fmt == "h36m":
         from physmotion.h36m import H36M_FPS, frame_count
         from physmotion.resample import resampled_frame_count
@@ -80,9 +84,29 @@ def dataset_sheet(name: str, dataset: Mapping[str, Any], config: Mapping[str, An
     return read_sheet(dataset["sheet"], root)
 
 
+TRC_OPTION_KEYS = ("up_axis", "layout", "max_gap_s", "forces_cop_unit_m")
+"""Dataset keys of format trc that the ingest stage reads (docs/datasets.md "Format trc")."""
+
+
+def trc_options(dataset: Mapping[str, Any], path: str) -> dict:
+    """The ingest options of one TRC: the dataset's trc keys with their defaults, and
+    ``length_unit_m`` resolved (the dataset's, else the file's ``Units``) so the artifact
+    records the file's frame (exports write results back in it)."""
+    from physmotion.io.trc import trc_units, unit_to_m
+
+    defaults = {"up_axis": "y", "layout": "auto", "max_gap_s": 0.1, "forces_cop_unit_m": 1.0}
+    options: dict[str, Any] = {"format": "trc"}
+    options |= {k: dataset.get(k, defaults[k]) for k in TRC_OPTION_KEYS}
+    unit = dataset.get("length_unit_m")
+    options["length_unit_m"] = float(unit) if unit else unit_to_m(trc_units(path), path)
+    return options
+
+
 def _skeleton_options(dataset: Mapping[str, Any], seq: pd.Series) -> dict:
     if dataset["format"] == "video":
         return {}
+    if dataset["format"] == "trc":
+        return trc_options(dataset, str(seq["path"]))
     if dataset["format"] == "h36m":
         from physmotion.h36m import source_options
 
@@ -137,6 +161,9 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
                         "camera": str(seq.get("camera") or ""),
                         # h36m with a video backend: the take's video (keypoints), else ""
                         "video": video,
+                        # sheet columns `detections` / `forces`: resolved files, else ""
+                        "detections": str(seq.get("detections_path") or ""),
+                        "forces": str(seq.get("forces_path") or ""),
                     }
                 )
     table = pd.DataFrame(rows)

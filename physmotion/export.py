@@ -32,6 +32,27 @@
   (the contact variable ``contact/c`` of eq. 5, in [0, 1]) and ``<name>_contact`` (1 where
   c >= 0.5, else 0). Numbers are written with 17 significant digits, so they read back
   exactly.
+
+* ``physfit.trc`` and ``physfit_grf.mot``: the physics fit for OpenSim (docs/forces.md
+  "Export"), so that its users can load our results beside their own:
+
+  - **Frame** (:class:`OpenSimFrame`, :func:`opensim_frame`): where the chunk comes from a TRC
+    dataset (its ``ingest.h5`` has ``source_format`` ``trc``), the source's own frame: the
+    ingest mapped a file position to our world by ``C @ (p_file * length_unit_m) + [0, 0,
+    ground_shift_m]`` (``C = retarget.axis_conversion(up_axis)``, the dataset's
+    ``skeleton_options``, the artifact's ``ground_shift_m``), and the export inverts that map:
+    the TRC in the source's units, the .mot in metres, times on the source's clock. Otherwise
+    OpenSim's default: y up, metres, ``p_file = C^T p_world`` with ``C =
+    axis_conversion("y")``, i.e. ``(x, y, z)_world -> (x, z, -y)_file``, time 0 at frame 0.
+  - ``physfit.trc``: the 24 joints of ``joints`` as markers named as in physmotion.skeleton
+    (physmotion.io.trc.write_trc, full precision), ``DataRate`` = fps.
+  - ``physfit_grf.mot``: per foot (left, then right) ``ground_force_l_vx/vy/vz`` (N),
+    ``ground_force_l_px/py/pz`` (centre of pressure, m), ``ground_torque_l_x/y/z`` (N m):
+    the foot's 4 contact forces (``contact/forces`` at ``contact/points``) reduced to their
+    sum at the centre of pressure on our ground plane (world z = 0) plus a free torque about
+    the vertical, an exact reduction (the moment about every point is kept;
+    physmotion.ground_reactions.contact_foot_forces). Where a foot carries less than
+    ``ground_reactions.MIN_LOAD_N`` (1 N) its CoP and torque are 0, as in OpenSim's files.
 """
 
 from __future__ import annotations
@@ -48,11 +69,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from physmotion import skeleton
+from physmotion import ground_reactions, skeleton
 from physmotion.contacts import CONTACT_NAMES
 from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.io.artifacts import Artifact, ArtifactError
 from physmotion.io.atomic import atomic_text
+from physmotion.io.mot import write_mot
+from physmotion.io.trc import write_trc
+from physmotion.retarget import axis_conversion
 
 WORLD_TO_BVH = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """Our world (z up) to the BVH file's axes (Y up): ``v_bvh = WORLD_TO_BVH @ v_world``."""
@@ -215,6 +239,87 @@ def contacts_csv_text(forces: np.ndarray, c: np.ndarray, fps: float) -> str:
     return buf.getvalue()
 
 
+# --- OpenSim: TRC + ground-reaction .mot ------------------------------------------------------
+
+TRC_UNITS = {1.0: "m", 0.01: "cm", 0.001: "mm"}
+"""TRC ``Units`` field of the source's metres per unit; any other unit is written in metres."""
+
+
+@dataclass(frozen=True)
+class OpenSimFrame:
+    """The frame of the OpenSim exports: ``p_world = C @ (p_file * length_unit_m) + [0, 0,
+    ground_shift_m]`` with ``C = axis_conversion(up_axis)``; time of frame k is
+    ``start_time_s + k / fps``."""
+
+    up_axis: str = "y"
+    length_unit_m: float = 1.0
+    """Metres per TRC unit (the .mot is always in metres)."""
+    ground_shift_m: float = 0.0
+    start_time_s: float = 0.0
+    source: str = "default"
+    """``trc``: the chunk's TRC source frame; ``default``: y up, metres, no shift."""
+
+    @property
+    def units(self) -> str:
+        return TRC_UNITS[self.length_unit_m]
+
+    def to_file(self, points_world: np.ndarray, unit_m: float | None = None) -> np.ndarray:
+        """(..., 3) world positions (m) in the file's axes and units (``unit_m`` metres per
+        unit; default the TRC's ``length_unit_m``)."""
+        unit = self.length_unit_m if unit_m is None else unit_m
+        p = np.asarray(points_world, dtype=np.float64) - np.array([0.0, 0.0, self.ground_shift_m])
+        return p @ axis_conversion(self.up_axis) / unit  # row-vector form of C^T @ p
+
+    def to_world(self, points_file: np.ndarray, unit_m: float | None = None) -> np.ndarray:
+        """The inverse of :meth:`to_file`."""
+        unit = self.length_unit_m if unit_m is None else unit_m
+        p = np.asarray(points_file, dtype=np.float64) * unit @ axis_conversion(self.up_axis).T
+        return p + np.array([0.0, 0.0, self.ground_shift_m])
+
+
+def opensim_frame(ingest: str | os.PathLike | None, fps: float) -> OpenSimFrame:
+    """The export frame of a chunk (module docstring): its TRC source's frame where its
+    ``ingest.h5`` says ``source_format`` ``trc``, otherwise OpenSim's default (y up, m).
+
+    A TRC chunk's times start at ``source_start_time_s`` (root attribute, the source's time of
+    the sequence's frame 0; 0 if absent) plus ``chunk_start / fps``. Its unit is the
+    ``skeleton_options`` key ``length_unit_m``, else the root attribute ``length_unit_m``, else
+    metres; a unit other than m, cm or mm is written in metres."""
+    if ingest is None:
+        return OpenSimFrame()
+    art = Artifact(ingest)
+    if str(art.attrs.get("source_format", "")) != "trc":
+        return OpenSimFrame()
+    opts = art.config.get("skeleton_options", {})
+    unit = float(opts.get("length_unit_m") or art.attrs.get("length_unit_m", 1.0))
+    unit = next((u for u in TRC_UNITS if abs(u - unit) <= 1e-12 * u), 1.0)
+    start = float(art.attrs.get("source_start_time_s", 0.0))
+    start += int(art.attrs.get("chunk_start", 0)) / float(fps)
+    return OpenSimFrame(
+        up_axis=str(opts.get("up_axis", "y")),
+        length_unit_m=unit,
+        ground_shift_m=float(art.attrs.get("ground_shift_m", 0.0)),
+        start_time_s=start,
+        source="trc",
+    )
+
+
+def trc_positions(joints: np.ndarray, frame: OpenSimFrame) -> np.ndarray:
+    """(T, 24, 3) world joints (m) as TRC marker positions in ``frame``'s axes and units."""
+    return frame.to_file(joints)
+
+
+def grf_mot_table(
+    forces: np.ndarray, points: np.ndarray, fps: float, frame: OpenSimFrame
+) -> tuple[list[str], np.ndarray]:
+    """Columns and rows of ``physfit_grf.mot``: (T, 8, 3) contact forces (N) at their (T, 8, 3)
+    points (m, world) as one resultant per foot at the CoP with the free torque, in the frame's
+    axes, metres (module docstring)."""
+    feet = ground_reactions.contact_foot_forces(forces, points, fps)
+    times = frame.start_time_s + np.arange(feet.force.shape[0]) / float(fps)
+    return ground_reactions.foot_forces_table(feet, times, frame.up_axis, frame.ground_shift_m)
+
+
 # --- artifacts -> files -----------------------------------------------------------------------
 
 
@@ -223,8 +328,13 @@ def chunk_export(
     out_bvh: str | os.PathLike,
     out_csv: str | os.PathLike,
     options: Mapping[str, Any] | ExportOptions | None = None,
+    out_trc: str | os.PathLike | None = None,
+    out_mot: str | os.PathLike | None = None,
+    ingest: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Write one chunk's ``physfit.bvh`` and ``contacts.csv`` from its physics fit artifact,
+    and, where given, ``physfit.trc`` and ``physfit_grf.mot`` in the frame of
+    :func:`opensim_frame` of its ``ingest`` artifact (None: a chunk without one, e.g. video),
     each atomically; every array is read and checked first (ArtifactError naming the file)."""
     opts = options if isinstance(options, ExportOptions) else ExportOptions.from_config(options)
     art = Artifact(physfit)
@@ -241,8 +351,29 @@ def chunk_export(
         fps=art.fps, rotation_order=opts.rotation_order, length_unit=opts.length_unit, **motion
     )
     table = contacts_csv_text(forces, c, art.fps)
+    frame = opensim_frame(ingest, art.fps)
+    if out_trc is not None:
+        joints = art.read("joints")
+        if joints.shape != (t, skeleton.NUM_JOINTS, 3):
+            raise ArtifactError(f"{art.path}: joints {joints.shape}, expected ({t}, 24, 3)")
+        markers = trc_positions(joints, frame)
+    if out_mot is not None:
+        points = art.read("contact/points")
+        if points.shape != (t, n, 3):
+            raise ArtifactError(
+                f"{art.path}: contact/points {points.shape}, expected ({t}, {n}, 3)"
+            )
+        grf_columns, grf_rows = grf_mot_table(forces, points, art.fps, frame)
     with atomic_text(out_bvh) as fh:
         fh.write(bvh)
     with atomic_text(out_csv) as fh:
         fh.write(table)
-    return {"frames": t, "fps": art.fps, "bvh": Path(out_bvh), "csv": Path(out_csv)}
+    out: dict[str, Any] = {"frames": t, "fps": art.fps, "bvh": Path(out_bvh), "csv": Path(out_csv)}
+    if out_trc is not None:
+        write_trc(out_trc, skeleton.JOINT_NAMES, markers, art.fps, frame.units, frame.start_time_s)
+        out["trc"] = Path(out_trc)
+    if out_mot is not None:
+        write_mot(out_mot, grf_columns, grf_rows, name="physfit_ground_reaction")
+        out["mot"] = Path(out_mot)
+    out["opensim_frame"] = frame
+    return out

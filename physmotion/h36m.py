@@ -397,8 +397,14 @@ def discover_sheet(dataset: Mapping[str, Any], root: str | os.PathLike) -> pd.Da
                         "path": str(root / found[take]),
                     }
                 )
-                if dataset.get("backend"):
+                if dataset.get("backend") in ("blazepose", "onnx"):  # keypoints from video
                     rows[-1]["video"] = str(root / video_file(root, subject, take, camera))
+                if dataset.get("backend") == "precomputed" and dataset.get("detections"):
+                    from physmotion.precomputed import h36m_detections_path
+
+                    rows[-1]["detections_path"] = h36m_detections_path(
+                        str(dataset["detections"]), root, subject, take, sequence_name(take), camera
+                    )
     sheet = pd.DataFrame(rows)
     dup = sheet.duplicated(["subject", "sequence"], keep=False)
     if dup.any():

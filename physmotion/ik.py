@@ -415,6 +415,67 @@ def ik_from_keypoints(
     }
 
 
+def ik_from_trajectory(
+    trajectory3d: np.ndarray,
+    confidence: np.ndarray,
+    K: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    log: logging.Logger | None = None,
+) -> dict[str, np.ndarray]:
+    """Initial motion from world-frame 3D detections in metres (backend ``trajectory``).
+
+    As :func:`ik_from_keypoints` but nothing is up to scale or depth: the body keeps the
+    detections' own size (their confidence-aware median bone lengths, symmetrised; per-frame
+    scale 1) and the root is the detected pelvis. Same outputs (``root_cam`` the pelvis in the
+    virtual camera's frame, ``root_valid`` all True).
+    """
+    log = log or _LOG
+    traj = np.asarray(trajectory3d, dtype=np.float64)
+    conf = np.asarray(confidence, dtype=np.float64)
+    n = traj.shape[0]
+    if traj.shape != (n, 24, 3) or conf.shape != (n, 24):
+        raise InputError(
+            f"trajectory3d/confidence: expected shapes ({n}, 24, 3) and ({n}, 24), got "
+            f"{traj.shape} and {conf.shape}"
+        )
+    if not np.isfinite(traj).all():
+        raise InputError("trajectory3d: contains NaN or inf (the IK needs every 3D keypoint)")
+    rel_world = traj - traj[:, :1]
+    size = float(np.median(skeleton.bone_lengths_from_joints(rel_world).mean(axis=1)))
+    bone_lengths, _ = estimate_bone_lengths(rel_world, conf, size, min_confidence, log=log)
+    root_quat, local_quat = solve_local_rotations(
+        torch.as_tensor(rel_world), torch.as_tensor(bone_lengths)
+    )
+    root_pos = traj[:, 0].copy()
+    root_quat_np, local_np = root_quat.numpy(), local_quat.numpy()
+    joints, global_quat = forward_kinematics_np(root_pos, root_quat_np, local_np, bone_lengths)
+    R = np.asarray(R, dtype=np.float64)
+    return {
+        "root_pos": root_pos,
+        "root_quat": root_quat_np,
+        "local_quat": local_np,
+        "global_quat": global_quat,
+        "bone_lengths": bone_lengths,
+        "joints": joints,
+        "scale": np.ones(n),
+        "keypoints3d_world": rel_world,
+        "root_cam": root_pos @ R.T + np.asarray(t, dtype=np.float64).reshape(3),
+        "root_valid": np.ones(n, dtype=bool),
+    }
+
+
+def ik_keypoints3d(art: Artifact) -> np.ndarray:
+    """The 3D keypoints the IK starts from: ``keypoints3d``, and where it is missing (NaN:
+    precomputed detections without that joint, frame or any 3D) the artifact's complete
+    ``keypoints3d_init`` (:mod:`physmotion.precomputed`), which no fit term uses."""
+    kp3d = art.read("keypoints3d")
+    if "keypoints3d_init" in art:
+        kp3d = np.where(np.isfinite(kp3d), kp3d, art.read("keypoints3d_init"))
+    return kp3d
+
+
 def make_ik_artifact(
     keypoints_path: str | os.PathLike,
     out_path: str | os.PathLike,
@@ -438,17 +499,28 @@ def make_ik_artifact(
     if not 0.0 <= min_conf <= 1.0:
         raise InputError(f"config ik.min_confidence must be in [0, 1], got {min_conf}")
     camera = {name: art.read(name) for name in CAMERA_KEYS}
-    result = ik_from_keypoints(
-        art.read("keypoints2d"),
-        art.read("keypoints3d"),
-        art.read("confidence"),
-        camera["camera/K"],
-        camera["camera/R"],
-        camera["camera/t"],
-        reference_mean_bone_length(cfg),
-        min_confidence=min_conf,
-        log=log,
-    )
+    if "trajectory3d" in art:  # backend trajectory: world-frame metres, no camera
+        result = ik_from_trajectory(
+            art.read("trajectory3d"),
+            art.read("confidence"),
+            camera["camera/K"],
+            camera["camera/R"],
+            camera["camera/t"],
+            min_confidence=min_conf,
+            log=log,
+        )
+    else:
+        result = ik_from_keypoints(
+            art.read("keypoints2d"),
+            ik_keypoints3d(art),
+            art.read("confidence"),
+            camera["camera/K"],
+            camera["camera/R"],
+            camera["camera/t"],
+            reference_mean_bone_length(cfg),
+            min_confidence=min_conf,
+            log=log,
+        )
     log.info(
         "ik: %d frames, mean bone length %.4f m, scale median %.3f, %d root frames interpolated",
         result["joints"].shape[0],

@@ -15,6 +15,7 @@ lowest contact point over the whole sequence.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -51,6 +52,11 @@ def sequence_frame_count(
     path: str | os.PathLike, skeleton_options: Mapping[str, Any], fps: float
 ) -> int:
     """Frames :func:`ingest_sequence` produces at ``fps``, from the file header alone."""
+    if skeleton_options.get("format") == "trc":
+        from physmotion.io.trc import trc_frame_count
+
+        n, rate = trc_frame_count(path)
+        return resampled_frame_count(_source_frames(n, {}, path), rate, fps)
     n_frames, frame_time = read_bvh_header(path)
     n = _source_frames(n_frames, skeleton_options, path)
     return resampled_frame_count(n, frame_rate(frame_time), fps)
@@ -95,22 +101,29 @@ def retarget_source(
     path: str | os.PathLike,
     skeleton_options: Mapping[str, Any],
     ingest_config: Mapping[str, Any] | None,
-) -> tuple[RetargetResult, str]:
-    """The sequence on the canonical skeleton at its source rate, and the joint map's name:
-    a BVH file, or a Human3.6M take where the options say ``format: h36m`` (their ``take``
-    names it inside an npz archive; :func:`physmotion.h36m.source_options`)."""
+) -> tuple[RetargetResult, str, dict[str, Any] | None]:
+    """The sequence on the canonical skeleton at its source rate, the joint map's name and
+    (TRC) what was filled and placed (:func:`physmotion.trajectories.retarget_trc`):
+    a BVH file, a Human3.6M take where the options say ``format: h36m`` (their ``take``
+    names it inside an npz archive; :func:`physmotion.h36m.source_options`), or an OpenSim
+    TRC where they say ``format: trc`` (:func:`physmotion.trajectories.retarget_trc`)."""
     fmt = str(skeleton_options.get("format", "bvh"))
     if fmt == "h36m":
         from physmotion.h36m import retarget_h36m
 
         ret = retarget_h36m(path, str(skeleton_options.get("take", "")))
-        return ret, ret.map_name
+        return ret, ret.map_name, None
+    if fmt == "trc":
+        from physmotion.trajectories import retarget_trc
+
+        ret, _, info = retarget_trc(path, skeleton_options)
+        return ret, ret.map_name, info
     if fmt != "bvh":
-        raise InputError(f"{path}: the ingest stage reads formats bvh and h36m, not '{fmt}'")
+        raise InputError(f"{path}: the ingest stage reads formats bvh, h36m and trc, not '{fmt}'")
     options = RetargetOptions.from_config(skeleton_options, ingest_config)
     bvh = read_bvh(path)
     _source_frames(bvh.n_frames, skeleton_options, path)
-    return retarget(bvh, options), options.map_name
+    return retarget(bvh, options), options.map_name, None
 
 
 def ingest_sequence(
@@ -132,7 +145,7 @@ def ingest_sequence(
     ``ground_shift_m``, ``stance_fraction``.
     """
     ingest_config = ingest_config or {}
-    ret, map_name = retarget_source(path, skeleton_options, ingest_config)
+    ret, map_name, source_info = retarget_source(path, skeleton_options, ingest_config)
 
     lowpass_hz = float(ingest_config.get("source_lowpass_hz", DEFAULT_LOWPASS_HZ))
     root_pos, root_quat, local_quat = resample_motion(
@@ -166,6 +179,62 @@ def ingest_sequence(
         "retarget_worst_joint": ret.worst_joint,
         "ground_shift_m": shift,
         "stance_fraction": stance_fraction,
+        "trc": source_info,
+    }
+
+
+GRF_DATASETS = {
+    "grf/force": "N: measured ground reaction per foot (left, right), world frame, z up",
+    "grf/cop": "m: measured centre of pressure per foot, world frame (NaN: foot unloaded)",
+    "grf/torque": "N m: measured free torque per foot, world frame",
+}
+"""Arrays of an ingest artifact whose sequence has measured forces (NaN outside the file)."""
+
+
+def measured_grf(
+    forces_path: str | os.PathLike,
+    source_path: str | os.PathLike,
+    seq: Mapping[str, Any],
+    skeleton_options: Mapping[str, Any],
+    fps: float,
+) -> dict[str, Any]:
+    """A sequence's measured ground reactions on its frames (docs/forces.md).
+
+    Frame i of the ingested sequence is at ``t0 + i / fps`` on the force file's clock, with
+    ``t0`` the source's first time (a TRC's ``Time`` column; 0 for other sources). Forces and
+    centres of pressure are turned into our world frame like the motion (the source's up axis,
+    the ground shift); plates, if the file is per plate, go to the nearer foot (the mean of the
+    foot's contact points).
+    """
+    from physmotion.ground_reactions import measured_foot_forces
+
+    t0 = 0.0
+    if skeleton_options.get("format") == "trc":
+        from physmotion.io.trc import read_trc
+
+        t0 = float(read_trc(source_path).times[0])
+    n = int(seq["sequence_frames"])
+    points = contacts.contact_points(
+        torch.as_tensor(seq["joints"], dtype=torch.float64),
+        torch.as_tensor(seq["global_quat"], dtype=torch.float64),
+        torch.as_tensor(seq["bone_lengths"], dtype=torch.float64),
+    ).numpy()
+    feet = points.reshape(n, 2, 4, 3).mean(axis=2)  # (T, 2, 3) left, right
+    measured = measured_foot_forces(
+        forces_path,
+        t0 + np.arange(n) / float(fps),
+        feet,
+        up_axis=str(skeleton_options.get("up_axis", "y")),
+        ground_shift_m=float(seq["ground_shift_m"]),
+        cop_unit_m=float(skeleton_options.get("forces_cop_unit_m", 1.0)),
+    )
+    return {
+        "grf/force": measured.force,
+        "grf/cop": measured.cop,
+        "grf/torque": measured.torque,
+        "grf_file": str(forces_path),
+        "grf_per_foot": bool(measured.per_foot),
+        "grf_source_rate_hz": float(measured.source_rate_hz),
     }
 
 
@@ -189,14 +258,21 @@ def write_ingest_chunk(
     chunk_stop: int,
     min_frames: int,
     metadata: Mapping[str, Any],
+    forces_path: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Ingest ``source_path`` and write frames ``[chunk_start, chunk_stop)`` to ``out_path``.
 
     The whole sequence is ingested (so ground placement and filtering do not depend on the
     chunking) and then cut. Raises InputError, writing nothing, for a sequence shorter than
     ``min_frames`` or a chunk outside it. Returns the root attributes written.
+
+    ``forces_path``: the sequence's measured ground reactions (an OpenSim .mot, sheet column
+    ``forces``): written as ``grf/force``, ``grf/cop``, ``grf/torque`` (T, 2, 3) per foot (left,
+    right), world frame (:func:`measured_grf`).
     """
     seq = ingest_sequence(source_path, skeleton_options, ingest_config, fps, ground_offset_m)
+    if forces_path:
+        seq |= measured_grf(forces_path, source_path, seq, skeleton_options, fps)
     n = seq["sequence_frames"]
     if n < int(min_frames):
         raise InputError(
@@ -212,6 +288,8 @@ def write_ingest_chunk(
         name: (seq[name][start:stop] if name in _PER_FRAME else seq[name], units)
         for name, units in INGEST_DATASETS.items()
     }
+    if forces_path:
+        datasets |= {name: (seq[name][start:stop], units) for name, units in GRF_DATASETS.items()}
     attrs: dict[str, Any] = {k: str(metadata.get(k, "")) for k in METADATA_KEYS}
     attrs.update(
         {
@@ -238,15 +316,25 @@ def write_ingest_chunk(
         "chunk_stop": stop,
         "min_frames": int(min_frames),
     }
-    if "format" in skeleton_options:  # Human3.6M (BVH artifacts keep their attributes)
+    if "format" in skeleton_options:  # Human3.6M, TRC (BVH artifacts keep their attributes)
         attrs["source_format"] = str(skeleton_options["format"])
+    if seq.get("trc"):  # gaps filled, joints the layout lacks placed (physmotion.trajectories)
+        attrs |= {
+            "source_start_time_s": float(seq["trc"]["start_time_s"]),
+            "trc_layout": seq["trc"]["layout"],
+            "trc_filled_entries": int(seq["trc"]["filled_entries"]),
+            "trc_placed_joints": json.dumps(seq["trc"]["placed_joints"]),
+        }
+    if forces_path:
+        attrs |= {k: seq[k] for k in ("grf_file", "grf_per_foot", "grf_source_rate_hz")}
+        config["forces"] = str(forces_path)
     write_artifact(
         Path(out_path),
         stage="ingest",
         fps=fps,
         datasets=datasets,
         config=config,
-        inputs=[str(source_path)],
+        inputs=[str(source_path), *([str(forces_path)] if forces_path else [])],
         attrs=attrs,
     )
     return attrs

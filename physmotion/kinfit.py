@@ -95,6 +95,7 @@ from physmotion.losses import (
     scale_prior,
     smoothness_terms,
     weighted_sum,
+    world_3d_loss,
 )
 from physmotion.pose_prior import PosePrior
 from physmotion.rotations import (
@@ -103,7 +104,7 @@ from physmotion.rotations import (
     quat_normalize,
     split_yaw,
 )
-from physmotion.shape import ShapeSpace
+from physmotion.shape import ShapeSpace, personal_shape_space
 from physmotion.splines import (
     KNOT_EVERY,
     HermiteSpline,
@@ -124,7 +125,17 @@ _MAX_LS = 25
 DTYPE = torch.float64
 """The fit runs in float64 (SPEC: float32 stalls on this problem)."""
 
-TERMS: tuple[str, ...] = ("2d", "3d", "scale", "beta", "gmm", "thetaacc", "pacc", "ground")
+TERMS: tuple[str, ...] = (
+    "2d",
+    "3d",
+    "world3d",
+    "scale",
+    "beta",
+    "gmm",
+    "thetaacc",
+    "pacc",
+    "ground",
+)
 """The loss terms of the kinematic fit, in the order they are reported."""
 
 KINFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in TERMS)
@@ -139,6 +150,13 @@ of each frame on the floor, ``losses.ground_contact_loss``), is off: with 1000 t
 fit's root error beats smooth's on 12 of 13 chunks instead of 11, but the physics fit then
 improves on it on fewer chunks (docs/kinfit.md "Ground prior")."""
 
+WORLD_3D_WEIGHT = 100.0
+"""``w_world3d``, the world-frame 3D term of 3D detections without a camera (backend
+``trajectory``; absent elsewhere, so the weight changes nothing for other detections): with
+it, 1 cm of error on every one of 24 keypoints costs 0.24, as much as joint accelerations of
+about 15 m/s^2 cost the ``pacc`` prior; chosen by that reasoning, not tuned (there is one
+force-plate trial)."""
+
 DEFAULT_CONFIG: dict[str, Any] = {
     "iterations": 250,
     "history_size": 100,
@@ -147,6 +165,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "tolerance_change": 1e-9,
     "knot_every": KNOT_EVERY,
     "base": "spline",
+    "body": "shape_space",
     "beta_init": "detections",
     "beta_init_max_std": 3.0,
     "beta_prior_center": "detections",
@@ -157,12 +176,17 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "log_every": 50,
     "ground_sigma_m": GROUND_SIGMA_M,
     "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS}
-    | TUNED_WEIGHTS,
+    | TUNED_WEIGHTS
+    | {"w_world3d": WORLD_3D_WEIGHT},
 }
 """Defaults of the ``kinfit`` config section (the same values as config.yaml)."""
 
 _BASES = ("smooth", "spline")
 _BETA_INITS = ("detections", "zero")
+_BODIES = ("shape_space", "detected")
+"""``kinfit.body``: the learned shape space, or one body: the input motion's proportions with a
+free size (:func:`physmotion.shape.personal_shape_space`; for metric 3D detections, e.g. a TRC,
+whose subject the shape space cannot reproduce)."""
 _BETA_CENTERS = ("detections", "mean")
 
 
@@ -201,6 +225,7 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
         "lr": lambda v: float(v) > 0,
         "knot_every": lambda v: int(v) >= 1,
         "base": lambda v: v in _BASES,
+        "body": lambda v: v in _BODIES,
         "beta_init": lambda v: v in _BETA_INITS,
         "beta_init_max_std": lambda v: float(v) >= 0,
         "beta_prior_center": lambda v: v in _BETA_CENTERS,
@@ -226,8 +251,9 @@ class Detections:
 
     Attributes:
         keypoints2d: (T, 24, 2) px. keypoints3d: (T, 24, 3) camera frame, pelvis-relative, up
-            to scale. confidence: (T, 24). K, R: (3, 3); t: (3,). NaN entries are allowed
-            (masked by the losses).
+            to scale. confidence: (T, 24). K, R: (3, 3); t: (3,). trajectory3d: (T, 24, 3)
+            world-frame 3D detections in metres (backend ``trajectory``), or None. NaN entries
+            are allowed (masked by the losses).
     """
 
     keypoints2d: Tensor
@@ -236,15 +262,21 @@ class Detections:
     K: Tensor
     R: Tensor
     t: Tensor
+    trajectory3d: Tensor | None = None
 
     @property
     def n_frames(self) -> int:
         return int(self.keypoints2d.shape[0])
 
     @classmethod
-    def from_arrays(cls, **arrays: np.ndarray) -> Detections:
-        """From numpy arrays named like the fields."""
-        return cls(**{k: torch.as_tensor(np.asarray(v), dtype=DTYPE) for k, v in arrays.items()})
+    def from_arrays(cls, **arrays: np.ndarray | None) -> Detections:
+        """From numpy arrays named like the fields (``trajectory3d`` may be None)."""
+        return cls(
+            **{
+                k: None if v is None else torch.as_tensor(np.asarray(v), dtype=DTYPE)
+                for k, v in arrays.items()
+            }
+        )
 
 
 @dataclass
@@ -539,11 +571,14 @@ class KinfitLoss:
         if key not in self._weighted:
             d = self.det
             conf = d.confidence.to(dtype=like.dtype, device=like.device)
+            pairs = [("2d", d.keypoints2d), ("3d", d.keypoints3d)]
+            if d.trajectory3d is not None:
+                pairs.append(("world3d", d.trajectory3d))
             self._weighted[key] = {
                 name: keypoint_weights(
                     kp.to(dtype=like.dtype, device=like.device), conf, self.min_confidence
                 )
-                for name, kp in (("2d", d.keypoints2d), ("3d", d.keypoints3d))
+                for name, kp in pairs
             }
         return self._weighted[key]
 
@@ -563,7 +598,8 @@ class KinfitLoss:
         w = self.weights
         d = self.det
         out: dict[str, Tensor] = {}
-        if w["w_2d"] > 0 or w["w_3d"] > 0:
+        world = d.trajectory3d is not None and w["w_world3d"] > 0
+        if w["w_2d"] > 0 or w["w_3d"] > 0 or world:
             weighted = self.weighted_keypoints(motion.joints)
         if w["w_2d"] > 0:
             out["2d"] = reprojection_loss(
@@ -580,6 +616,8 @@ class KinfitLoss:
             out["3d"] = root_relative_3d_loss(
                 motion.joints, None, None, d.R, scale, weighted=weighted["3d"]
             )
+        if world:
+            out["world3d"] = world_3d_loss(motion.joints, None, None, weighted=weighted["world3d"])
         if w["w_scale"] > 0:
             out["scale"] = scale_prior(scale)
         if w["w_beta"] > 0:
@@ -1041,10 +1079,15 @@ def read_fit_inputs(
     stage: str,
     fps: float | None = None,
     log: logging.Logger | None = None,
+    body: str = "shape_space",
 ) -> FitInputs:
     """A fit's inputs: the motion (smooth.h5 or kinfit.h5, with ``root/yaw_delta`` and
     ``root/xy_quat`` where present), the detections with the camera (the motion artifact's,
     else the keypoints'), the shape space and pose prior; ``desc`` names the chunk.
+
+    ``body: detected`` (``kinfit.body``): the shape space is replaced by the one-body space of
+    the motion artifact's ``shape/personal_mean`` (a kinfit.h5 made so) or else its
+    ``bone_lengths`` (:func:`physmotion.shape.personal_shape_space`).
 
     Raises:
         InputError: the two artifacts' frame rates differ.
@@ -1070,21 +1113,26 @@ def read_fit_inputs(
         K=camera_src.read("camera/K"),
         R=camera_src.read("camera/R"),
         t=camera_src.read("camera/t").reshape(3),
+        trajectory3d=kp.read("trajectory3d") if "trajectory3d" in kp else None,
     )
     chunk = "/".join(str(src.attrs[k]) for k in ("subject", "sequence", "chunk") if k in src.attrs)
+    shape_space = ShapeSpace.load(shape_space_path)
+    if body == "detected":
+        name = "shape/personal_mean" if "shape/personal_mean" in src else "bone_lengths"
+        shape_space = personal_shape_space(shape_space, src.read(name))
     return FitInputs(
         source=src,
         fps=in_fps,
         motion=motion,
         det=det,
         camera_source=camera_src,
-        shape_space=ShapeSpace.load(shape_space_path),
+        shape_space=shape_space,
         pose_prior=PosePrior.load(pose_prior_path) if pose_prior_path is not None else None,
         desc=f"{stage} {chunk}".strip(),
     )
 
 
-FITTED_FLOAT64: tuple[str, ...] = ("root/yaw_delta", "shape/beta", "scale")
+FITTED_FLOAT64: tuple[str, ...] = ("root/yaw_delta", "shape/beta", "shape/personal_mean", "scale")
 """The datasets of :func:`fitted_motion_datasets` kept in float64."""
 
 
@@ -1153,7 +1201,14 @@ def make_kinfit_artifact(
     log = log or _LOG
     cfg = resolve_config(kinfit_config)
     inp = read_fit_inputs(
-        smooth_path, keypoints_path, shape_space_path, pose_prior_path, "kinfit", fps, log
+        smooth_path,
+        keypoints_path,
+        shape_space_path,
+        pose_prior_path,
+        "kinfit",
+        fps,
+        log,
+        body=str(cfg["body"]),
     )
     res = fit_kinematics(
         inp.motion, inp.det, inp.shape_space, inp.pose_prior, inp.fps, cfg, log, inp.desc
@@ -1169,6 +1224,8 @@ def make_kinfit_artifact(
         datasets[f"spline/{name}/tangents"] = (tangents, tu)
     datasets.update(loss_datasets(res.optim.history, TERM_UNITS))
     datasets.update(camera_datasets(inp.camera_source))
+    if cfg["body"] == "detected":  # the one-body space beta is relative to (for physfit)
+        datasets["shape/personal_mean"] = (inp.shape_space.mean, "m: kinfit.body detected")
     spline_keys = [k for k in datasets if k.startswith("spline/") and k != "spline/knots"]
     write_artifact(
         out_path,

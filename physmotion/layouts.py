@@ -17,12 +17,13 @@ give (the feet of COCO-17) is NaN with confidence 0.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from physmotion import skeleton
+from physmotion.errors import InputError
 
 #: Confidence factor of a derived canonical joint relative to its least confident source.
 DERIVED_CONFIDENCE = 0.5
@@ -77,11 +78,16 @@ class KeypointLayout:
         recipes: canonical joint name -> ((keypoint name, weight), ...) with weights summing
             to 1; a single entry of weight 1 is a direct joint. Canonical joints not listed are
             missing.
+        fallbacks: canonical joint name -> a second recipe, used (at derived confidence) in
+            the frames where the first one's sources are missing (HALPE-26 as Pose2Sim's TRC
+            files write it: no eyes or ears, so the head and neck come from its own head,
+            nose and neck keypoints).
     """
 
     name: str
     names: tuple[str, ...]
     recipes: Mapping[str, Recipe]
+    fallbacks: Mapping[str, Recipe] = field(default_factory=dict)
 
     @property
     def num_keypoints(self) -> int:
@@ -158,6 +164,18 @@ def to_canonical(
     bad = ~np.isfinite(joints).all(axis=-1)
     joints[bad] = np.nan
     conf[bad] = 0.0
+    for joint, recipe in layout.fallbacks.items():
+        j = skeleton.JOINT_NAMES.index(joint)
+        missing = bad[:, j]
+        if not missing.any():
+            continue
+        idx = [layout.index(k) for k, _ in recipe]
+        w = np.array([wt for _, wt in recipe])
+        alt = np.einsum("k,tkd->td", w, points[missing][:, idx])
+        ok = np.isfinite(alt).all(axis=-1)
+        rows = np.flatnonzero(missing)[ok]
+        joints[rows, j] = alt[ok]
+        conf[rows, j] = DERIVED_CONFIDENCE * confidence[rows][:, idx].min(axis=1)
     return joints, np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0)
 
 
@@ -375,7 +393,12 @@ def _halpe() -> KeypointLayout:
     for side in ("left", "right"):
         toes = _mean(f"{side}_big_toe", f"{side}_small_toe")
         recipes[f"{side}_foot"] = _lerp(((f"{side}_heel", 1.0),), toes, BALL_OF_FOOT)
-    return KeypointLayout("halpe26", HALPE_NAMES, recipes)
+    # Pose2Sim's HALPE_26 TRC files have no eyes or ears: the head between the nose and the
+    # head top instead, and the neck from it as the primary recipe builds it from the ears.
+    head = _mean("nose", "head")
+    torso = _torso_recipes("left_hip", "right_hip", "left_shoulder", "right_shoulder", head)
+    fallbacks = {"head": head, "neck": torso["neck"]}
+    return KeypointLayout("halpe26", HALPE_NAMES, recipes, fallbacks)
 
 
 # Human3.6M geometry (both layouts): the hip joints sit 13 cm either side of the root at its
@@ -465,3 +488,173 @@ def get_layout(name: str) -> KeypointLayout:
         raise KeyError(
             f"unknown keypoint layout '{name}' (known: {', '.join(sorted(LAYOUTS))})"
         ) from None
+
+
+# Keypoint names as other tools write them. Pose2Sim (its skeletons.py, and so its TRC marker
+# names and JSON outputs) spells our ``left_hip`` as ``LHip`` and ``right_big_toe`` as
+# ``RBigToe``; OpenPose's mid-hip is ``CHip`` or ``MidHip``; VideoPose3D writes Human3.6M's
+# ankle as ``RFoot`` and Pose2Sim BlazePose's toe tip as ``RBigToe``. A name matches a layout
+# keypoint when its key (lower case, letters and digits only) equals one of the keypoint's keys:
+# the name itself, its one-letter-side form (``left_`` -> ``l``) and the aliases below.
+_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
+    "*": {"hip": ("chip", "midhip")},
+    "blazepose33": {"left_foot_index": ("left_big_toe",), "right_foot_index": ("right_big_toe",)},
+    "h36m17": {"left_ankle": ("left_foot",), "right_ankle": ("right_foot",)},
+}
+
+MIN_GUESS_JOINTS = 12
+"""guess_layout: the fewest of our 24 joints the matched names must give (and the pelvis)."""
+
+
+def _name_key(name: str) -> str:
+    return "".join(ch for ch in str(name).lower() if ch.isalnum())
+
+
+def _keypoint_keys(layout_name: str, keypoint: str) -> set[str]:
+    """Every key under which ``keypoint`` of layout ``layout_name`` is recognised."""
+    names = [keypoint]
+    for table in (_ALIASES["*"], _ALIASES.get(layout_name, {})):
+        names += list(table.get(keypoint, ()))
+    keys = set()
+    for name in names:
+        keys.add(_name_key(name))
+        for side in ("left", "right"):
+            if name.startswith(side + "_"):  # LHip, RBigToe: the side as one capital letter
+                keys.add(side[0] + _name_key(name[len(side) :]))
+    return keys
+
+
+def match_keypoint_names(layout: KeypointLayout | str, names: Sequence[str]) -> np.ndarray:
+    """Where each keypoint of ``layout`` is in ``names`` (a file's own keypoint list).
+
+    Accepts our snake_case names (``left_hip``, ``right_big_toe``) and Pose2Sim's CamelCase
+    spelling (``LHip``, ``RBigToe``, ``Nose``, ``Hip``, ``Neck``, ``Head``, ``LSmallToe``,
+    ``RHeel``), case-insensitively and ignoring separators, plus the aliases of ``_ALIASES``.
+    Where several names match one keypoint the first is taken.
+
+    Returns:
+        (K,) int: for each of the layout's keypoints, in its order, the index into ``names``,
+        or -1 where ``names`` lacks it.
+    """
+    if isinstance(layout, str):
+        layout = get_layout(layout)
+    first: dict[str, int] = {}
+    for i, name in enumerate(names):
+        first.setdefault(_name_key(name), i)
+    out = np.full(layout.num_keypoints, -1, dtype=np.int64)
+    for k, keypoint in enumerate(layout.names):
+        hits = [first[key] for key in _keypoint_keys(layout.name, keypoint) if key in first]
+        if hits:
+            out[k] = min(hits)
+    return out
+
+
+def available_joints(layout: KeypointLayout, present: np.ndarray) -> list[str]:
+    """Our joints that ``layout`` gives when only the keypoints with ``present`` (K,) bool are
+    there (a recipe needs all its sources)."""
+
+    def gives(recipe: Recipe | None) -> bool:
+        return recipe is not None and all(present[layout.index(k)] for k, _ in recipe)
+
+    return [
+        joint
+        for joint in skeleton.JOINT_NAMES
+        if gives(layout.recipes.get(joint)) or gives(layout.fallbacks.get(joint))
+    ]
+
+
+def guess_layout(names: Sequence[str]) -> KeypointLayout:
+    """The registered layout that matches the most of ``names`` (a file that lists its keypoint
+    names but not its layout: a TRC's markers, a detector's JSON).
+
+    Ties go to the layout that gives more of our joints, then to the smaller layout (COCO-17's
+    names are also in HALPE-26 and BlazePose-33). The match must give our pelvis (the hips) and
+    at least :data:`MIN_GUESS_JOINTS` of our 24 joints; otherwise an ``InputError`` lists the
+    names and the known layouts.
+    """
+    scored = []
+    for order, layout in enumerate(LAYOUTS.values()):
+        present = match_keypoint_names(layout, names) >= 0
+        joints = available_joints(layout, present)
+        scored.append((int(present.sum()), len(joints), -layout.num_keypoints, -order, layout))
+    matched, n_joints, _, _, best = max(scored, key=lambda s: s[:4])
+    if matched and "pelvis" in available_joints(best, match_keypoint_names(best, names) >= 0):
+        if n_joints >= MIN_GUESS_JOINTS:
+            return best
+    known = "; ".join(f"{n} ({', '.join(lay.names[:4])}, ...)" for n, lay in LAYOUTS.items())
+    raise InputError(
+        f"keypoint names {', '.join(map(str, names)) or '(none)'}: no known keypoint layout "
+        f"matches them (best: {best.name}, {matched} names matched, {n_joints} of our 24 joints; "
+        f"needed: both hips and at least {MIN_GUESS_JOINTS} joints). Known layouts: {known}; "
+        "names may be snake_case (left_hip) or Pose2Sim's CamelCase (LHip)"
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Joints a layout lacks, placed for a complete skeleton
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) the smallest rotations taking unit vectors ``a`` onto ``b`` (T, 3)."""
+    v = np.cross(a, b)
+    c = np.einsum("ti,ti->t", a, b)
+    vx = np.zeros((len(a), 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    out = np.eye(3) + vx + vx @ vx / np.maximum(1.0 + c, 1e-9)[:, None, None]
+    flip = c < -1.0 + 1e-9  # opposite: half a turn about any axis normal to a
+    if flip.any():
+        axis = _unit(
+            np.cross(a[flip], np.where(np.abs(a[flip, :1]) < 0.9, [[1, 0, 0]], [[0, 1, 0]]))
+        )
+        out[flip] = 2.0 * axis[:, :, None] * axis[:, None, :] - np.eye(3)
+    return out
+
+
+def detection_scale(points: np.ndarray) -> float:
+    """A body's size relative to the template: the median over frames and bones of its bone
+    length / the template's (1 where no bone is finite)."""
+    ratio = skeleton.bone_lengths_from_joints(points) / skeleton.TEMPLATE_BONE_LENGTHS
+    ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+    return float(np.median(ratio)) if ratio.size else 1.0
+
+
+def place_missing_joints(points: np.ndarray, scale: float, where: str = "") -> np.ndarray:
+    """(T, 24, 3) ``points`` with the joints that are never finite (those a layout lacks: the
+    feet and hands of COCO-17) placed from their parent with zero rotation relative to the
+    parent bone: the template bone times ``scale``, turned as the parent bone is turned from
+    its rest direction in the torso's frame (hips and spine; any axes: camera or world). The
+    hand continues the forearm; the foot keeps its rest angle to the shank. The pelvis, hips
+    and spine3 must be finite in every frame (InputError naming ``where`` otherwise).
+    """
+    out = np.array(points, dtype=np.float64, copy=True)
+    idx = skeleton.JOINT_NAMES.index
+    torso = [0, idx("left_hip"), idx("right_hip"), idx("spine3")]
+    if not np.isfinite(out[:, torso]).all():
+        raise InputError(
+            f"{where}: the detections never give the hips and shoulders (our pelvis and spine): "
+            "there is no body to fit"
+        )
+    left = _unit(out[:, torso[1]] - out[:, torso[2]])
+    up = out[:, torso[3]] - out[:, 0]
+    up = _unit(up - np.einsum("ti,ti->t", up, left)[:, None] * left)
+    # the torso frame: columns are our rest axes (x = left, y = back, z = up) in the points' axes
+    frame = np.stack([left, np.cross(up, left), up], axis=-1)
+    lengths = scale * skeleton.TEMPLATE_BONE_LENGTHS
+    for j in range(1, skeleton.NUM_JOINTS):  # parents first: a placed joint can be a parent
+        if np.isfinite(out[:, j]).all():
+            continue
+        p = skeleton.PARENTS[j]
+        rest = frame @ skeleton.REST_DIRECTIONS[j - 1]
+        if p > 0:  # turn as the parent bone is turned from its rest direction
+            g = skeleton.PARENTS[p]
+            turn = _rotation_between(
+                _unit(frame @ skeleton.REST_DIRECTIONS[p - 1]), _unit(out[:, p] - out[:, g])
+            )
+            rest = np.einsum("tij,tj->ti", turn, rest)
+        out[:, j] = out[:, p] + lengths[j - 1] * rest
+    return out

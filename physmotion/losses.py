@@ -65,6 +65,8 @@ TERM_UNITS: dict[str, str] = {
     "mean over frames",
     "3d": "m^2: squared root-relative 3D error, confidence-weighted sum over keypoints, "
     "mean over frames",
+    "world3d": "m^2: squared world-frame 3D error, confidence-weighted sum over keypoints, "
+    "mean over frames",
     "scale": "1: (s - 1)^2, mean over frames",
     "beta": "1: squared norm of beta (or of beta / prior_std), once per sequence",
     "pacc": "m^2/s^4: squared joint linear acceleration, mean over joints and frames",
@@ -280,6 +282,36 @@ def root_relative_3d_loss(
     )
     s = _frame_scale(scale, joints_world, n)
     diff = _root_relative_cam(joints_world, R) - s * kp
+    d2 = (diff * diff).sum(-1)
+    d2 = torch.where(w > 0, d2, torch.zeros_like(d2))
+    return (w * d2).sum() / n
+
+
+def world_3d_loss(
+    joints_world: Tensor,
+    keypoints_world: ArrayLike | None,
+    confidence: ArrayLike | None,
+    min_confidence: float = 0.0,
+    *,
+    weighted: tuple[Tensor, Tensor] | None = None,
+) -> Tensor:
+    """World-frame 3D data term (not in the paper): ``(1 / T) sum_t sum_k c_tk ||p_tk - q_tk||^2``.
+
+    For 3D detections that have no camera (backend ``trajectory``: an OpenSim TRC's keypoints,
+    metres, our world frame), absolute rather than root-relative and without a scale: they fix
+    the root's position and the body's size as well as the pose. Units m^2, masking as in
+    :func:`root_relative_3d_loss`.
+
+    Args:
+        joints_world: (T, K, 3) model joints. keypoints_world: (T, K, 3). confidence: (T, K).
+        weighted: ``keypoint_weights(keypoints_world, confidence, min_confidence)`` computed
+            beforehand.
+    """
+    n = joints_world.shape[0]
+    w, kp = _weighted_keypoints(
+        "keypoints_world", keypoints_world, confidence, min_confidence, joints_world, 3, weighted
+    )
+    diff = joints_world - kp
     d2 = (diff * diff).sum(-1)
     d2 = torch.where(w > 0, d2, torch.zeros_like(d2))
     return (w * d2).sum() / n

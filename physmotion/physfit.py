@@ -676,7 +676,14 @@ def make_physfit_artifact(
     kin_cfg = resolve_kinfit_config(kinfit_config)
     tune_malloc()
     inp = read_fit_inputs(
-        start_path, keypoints_path, shape_space_path, pose_prior_path, "physfit", fps, log
+        start_path,
+        keypoints_path,
+        shape_space_path,
+        pose_prior_path,
+        "physfit",
+        fps,
+        log,
+        body=str(kin_cfg["body"]),
     )
     src = inp.source
     expected = "kinfit" if cfg["init"] == "kinfit" else "smooth"

@@ -290,3 +290,24 @@ def make_shape_space_artifact(
         fps=float(fps),
     )
     return space
+
+
+def personal_shape_space(shared: ShapeSpace, bone_lengths: np.ndarray) -> ShapeSpace:
+    """A one-component space around one measured body (``kinfit.body: detected``).
+
+    The mean is ``bone_lengths`` (the detections' own proportions, e.g. a TRC's metric joint
+    centres, which a shape space learned from a few other people cannot reproduce) and the
+    only direction is the uniform size, with the shared space's size prior.
+    """
+    lengths = np.asarray(bone_lengths, dtype=np.float64).reshape(-1)
+    if lengths.shape != shared.mean.shape or not (
+        np.isfinite(lengths).all() and (lengths > 0).all()
+    ):
+        raise ValueError(f"personal shape space: bad bone lengths {lengths}")
+    return ShapeSpace(
+        mean=lengths,
+        basis=np.ones((1, lengths.size)),
+        prior_std=np.asarray(shared.prior_std, dtype=np.float64)[:1].copy(),
+        names=("detected",),
+        coefficients=np.zeros((0, 1)),
+    )

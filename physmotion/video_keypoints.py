@@ -38,7 +38,7 @@ from physmotion.camera import Camera
 from physmotion.errors import InputError
 from physmotion.flips import detect_flips, repair_flips
 from physmotion.io.artifacts import write_artifact
-from physmotion.layouts import get_layout, to_canonical
+from physmotion.layouts import KeypointLayout, get_layout, to_canonical
 from physmotion.pose_backends import VideoDetections, detect_video, make_detector
 from physmotion.resample import resample_linear, resampled_frame_count
 from physmotion.video import VideoInfo, probe_video
@@ -103,6 +103,43 @@ def _camera(
     )
 
 
+def canonical_on_grid(
+    image: np.ndarray,
+    world: np.ndarray | None,
+    confidence: np.ndarray,
+    layout: KeypointLayout,
+    src_t: np.ndarray,
+    dst_t: np.ndarray,
+    need_3d: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Steps 4-5 of the module docstring, shared with the precomputed detections
+    (:mod:`physmotion.precomputed`): a detector's keypoints at times ``src_t`` -> our 24 joints
+    on the times ``dst_t`` (clamped to the source span), 3D pelvis-relative.
+
+    ``world`` None: 2D only (the returned 3D is None). A keypoint whose 2D (and, with
+    ``need_3d``, 3D) is missing in either neighbouring source frame is missing: NaN
+    coordinates are kept, its confidence is 0.
+    """
+    k2_src, c_src = to_canonical(image, confidence, layout)
+    ok = np.isfinite(k2_src).all(-1)
+    k3_src = None
+    if world is not None:
+        k3_src, _ = to_canonical(world, confidence, layout)
+        k3_src = k3_src - k3_src[:, :1]
+        if need_3d:
+            ok &= np.isfinite(k3_src).all(-1)
+    c_src = np.where(ok, c_src, np.nan)
+    k2 = resample_linear(k2_src, src_t, dst_t)
+    c2 = resample_linear(c_src, src_t, dst_t)
+    missing = ~np.isfinite(c2) | ~np.isfinite(k2).all(-1)
+    k3 = None
+    if k3_src is not None:
+        k3 = resample_linear(k3_src, src_t, dst_t)
+        if need_3d:
+            missing |= ~np.isfinite(k3).all(-1)
+    return k2, k3, np.where(missing, 0.0, c2)
+
+
 def video_keypoints(
     detections: VideoDetections,
     fps: float,
@@ -124,10 +161,6 @@ def video_keypoints(
         image, world, conf = repair_flips(image, world, conf, flipped, layout)
     if calibrated is not None:
         image = calibrated.undistort(image)
-    k2_src, c_src = to_canonical(image, conf, layout)
-    k3_src, _ = to_canonical(world, conf, layout)
-    k3_src = k3_src - k3_src[:, :1]
-    c_src = np.where(np.isfinite(k2_src).all(-1) & np.isfinite(k3_src).all(-1), c_src, np.nan)
     src_t = detections.frames / detections.fps
     dst_t = np.arange(start, stop) / fps
     if dst_t[0] < src_t[0] - 1e-9 or dst_t[-1] > src_t[-1] + 1e-9:
@@ -135,11 +168,7 @@ def video_keypoints(
             f"frames [{start}, {stop}) at {fps} fps lie outside the detected video frames "
             f"{detections.frames[0]}..{detections.frames[-1]}"
         )
-    k2 = resample_linear(k2_src, src_t, dst_t)
-    k3 = resample_linear(k3_src, src_t, dst_t)
-    c2 = resample_linear(c_src, src_t, dst_t)
-    missing = ~np.isfinite(c2) | ~np.isfinite(k2).all(-1) | ~np.isfinite(k3).all(-1)
-    c2 = np.where(missing, 0.0, c2)
+    k2, k3, c2 = canonical_on_grid(image, world, conf, layout, src_t, dst_t)
     ground = None
     width, height = detections.image_size
     if calibrated is not None:

@@ -18,6 +18,7 @@ def main(snakemake, log):
         chunk_stop=int(opts["chunk_stop"]),
         min_frames=int(opts["min_frames"]),
         metadata={k: opts[k] for k in METADATA_KEYS},
+        forces_path=getattr(snakemake.input, "forces", None) or None,
     )
     log.info(
         "%s: frames %d-%d of %d at %g fps (source %g fps, skeleton %s); retargeting error "

@@ -1,5 +1,6 @@
-"""keypoints: ingest.h5 -> keypoints.h5 (backend ``simulated``), or a video -> keypoints.h5
-(backends ``blazepose``, ``onnx``; paper section 3.1).
+"""keypoints: ingest.h5 -> keypoints.h5 (backend ``simulated``; ``trajectory``: a TRC's own 3D
+points), or a video -> keypoints.h5 (backends ``blazepose``, ``onnx``; paper section 3.1), or
+a detections file -> keypoints.h5 (backend ``precomputed``).
 
 ``snakemake.params.options``: the ``keypoints`` config section, ``fps`` and the chunk's
 metadata (dataset, subject, sequence, action, split, chunk); for video chunks also ``format``
@@ -15,6 +16,21 @@ from physmotion.workflow import run_stage
 def main(snakemake, log):
     opts = snakemake.params.options
     metadata = {k: opts[k] for k in METADATA_KEYS if k in opts}
+    if opts.get("backend") == "precomputed":  # a detections file (docs/detections.md)
+        from physmotion.precomputed import make_precomputed_keypoints_artifact
+
+        make_precomputed_keypoints_artifact(
+            snakemake.input.detections,
+            snakemake.output[0],
+            float(opts["fps"]),
+            ingest_path=snakemake.input.get("ingest") or None,  # with ground truth
+            video_path=snakemake.input.get("video") or None,  # else the video
+            start=int(opts["chunk_start"]),
+            stop=int(opts["chunk_stop"]),
+            metadata=metadata,
+            log=log,
+        )
+        return
     if opts.get("format") == "video":
         from physmotion.video_keypoints import make_video_keypoints_artifact
 
@@ -27,6 +43,18 @@ def main(snakemake, log):
             fps=float(opts["fps"]),
             start=int(opts["chunk_start"]),
             stop=int(opts["chunk_stop"]),
+            metadata=metadata,
+            log=log,
+        )
+        return
+    if opts.get("backend") == "trajectory":
+        from physmotion.trajectories import make_trajectory_keypoints_artifact
+
+        make_trajectory_keypoints_artifact(
+            snakemake.input.ingest,
+            snakemake.output[0],
+            opts.get("keypoints") or {},
+            fps=opts.get("fps"),
             metadata=metadata,
             log=log,
         )

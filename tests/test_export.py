@@ -1,5 +1,7 @@
 """BVH and contact CSV export (physmotion.export): the BVH re-read with physmotion.io.bvh gives
-the artifact's joints back, the CSV holds the artifact's arrays, the config keys match."""
+the artifact's joints back, the CSV holds the artifact's arrays, the config keys match; the
+OpenSim TRC and ground-reaction .mot read back to our world joints and to the contact forces'
+resultant and moment, in the TRC source's frame where the chunk has one."""
 
 from __future__ import annotations
 
@@ -10,15 +12,18 @@ import subprocess
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from conftest import REPO, default_config
 from scipy.spatial.transform import Rotation
 
-from physmotion import export, kinematics, skeleton
+from physmotion import contacts, export, kinematics, skeleton
 from physmotion.contacts import CONTACT_NAMES
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, ArtifactError, motion_datasets, write_artifact
 from physmotion.io.bvh import POSITION_CHANNELS, bvh_forward_kinematics, read_bvh
+from physmotion.io.mot import read_mot
+from physmotion.io.trc import read_trc
 
 FPS = 50.0
 T = 12
@@ -51,12 +56,18 @@ def _physfit(path, seed=0):
     rng = np.random.default_rng(seed + 1)
     forces = rng.normal(0, 50, (T, 8, 3))
     forces[..., 2] = np.abs(forces[..., 2])
+    forces[2:4, :4] *= 1e-3  # the left foot carries (almost) nothing at frames 2 and 3
     c = rng.uniform(0, 1, (T, 8))
     c[0, 0] = 0.5  # the threshold itself counts as contact
+    points = contacts.contact_points(
+        torch.as_tensor(joints), torch.as_tensor(glob), torch.as_tensor(m["bone_lengths"])
+    ).numpy()
     datasets = motion_datasets({**m, "joints": joints, "global_quat": glob})
-    datasets.update({"contact/forces": (forces, "N"), "contact/c": (c, "1")})
+    datasets.update(
+        {"contact/forces": (forces, "N"), "contact/c": (c, "1"), "contact/points": (points, "m")}
+    )
     write_artifact(path, "physfit", FPS, datasets, attrs={"body_mass_kg": 70.0},
-                   float64=("contact/forces", "contact/c"))  # fmt: skip
+                   float64=("contact/forces", "contact/c", "contact/points"))  # fmt: skip
     return path
 
 
@@ -172,6 +183,139 @@ def test_config_and_schema_export_keys_match_the_library():
     section = schema["properties"]["export"]
     assert set(section["properties"]) == fields and section["additionalProperties"] is False
     assert section["properties"]["rotation_order"]["enum"] == list(export.ROTATION_ORDERS)
+
+
+# --- OpenSim: TRC + .mot -----------------------------------------------------------------------
+
+Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+"""By hand: a y-up file's (x, y, z) is our world's (x, -z, y)."""
+
+
+def _trc_ingest(path, up_axis="y", unit_m=0.001, shift=0.037, chunk_start=100, t0=0.5):
+    """An ingest.h5 as a TRC dataset's (only what the export reads)."""
+    opts = {"format": "trc", "up_axis": up_axis, "length_unit_m": unit_m}
+    write_artifact(path, "ingest", FPS, {"joints": (np.zeros((T, 24, 3)), "m")},
+                   config={"skeleton_options": opts},
+                   attrs={"source_format": "trc", "ground_shift_m": shift,
+                          "chunk_start": chunk_start, "source_start_time_s": t0})  # fmt: skip
+    return path
+
+
+def _export_opensim(tmp_path, ingest=None):
+    phys = _physfit(tmp_path / "physfit.h5")
+    e = tmp_path / "export"
+    out = export.chunk_export(phys, e / "p.bvh", e / "c.csv", None, e / "physfit.trc",
+                              e / "physfit_grf.mot", ingest)  # fmt: skip
+    return Artifact(phys), out
+
+
+def test_trc_export_reads_back_to_our_world_joints(tmp_path):
+    art, out = _export_opensim(tmp_path)  # no ingest.h5 (video): OpenSim's y up, metres
+    assert out["opensim_frame"] == export.OpenSimFrame()
+    trc = read_trc(out["trc"])
+    assert trc.marker_names == skeleton.JOINT_NAMES and trc.units == "m"
+    assert trc.data_rate == FPS and trc.n_frames == T
+    assert np.array_equal(trc.times, np.arange(T) / FPS)
+    joints = art.read("joints")
+    world = trc.positions @ Y_UP.T
+    assert np.abs(world - joints).max() < 1e-12
+    assert np.allclose(trc.positions[..., 1], joints[..., 2])  # height is the file's y
+    # a BVH dataset's ingest.h5 (no source_format) gives the same default frame
+    bvh_ingest = tmp_path / "bvh_ingest.h5"
+    write_artifact(
+        bvh_ingest, "ingest", FPS, {"joints": (joints, "m")}, attrs={"ground_shift_m": 0.2}
+    )
+    assert export.opensim_frame(bvh_ingest, FPS) == export.OpenSimFrame()
+
+
+@pytest.mark.parametrize(
+    ("up_axis", "unit_m", "units"), [("y", 0.001, "mm"), ("z", 1.0, "m"), ("y", 0.0254, "m")]
+)
+def test_opensim_files_are_in_the_trc_source_frame(tmp_path, up_axis, unit_m, units):
+    """world = C @ (p_file * unit) + [0, 0, shift] (the ingest's map) inverted; a unit other
+    than m, cm or mm (inches here) is written in metres; times on the source's clock."""
+    ingest = _trc_ingest(tmp_path / "ingest.h5", up_axis, unit_m, shift=0.037)
+    art, out = _export_opensim(tmp_path, ingest)
+    trc = read_trc(out["trc"])
+    assert trc.units == units
+    unit = {"mm": 0.001, "m": 1.0}[units]
+    conv = Y_UP if up_axis == "y" else np.eye(3)
+    world = trc.positions * unit @ conv.T + [0.0, 0.0, 0.037]
+    assert np.abs(world - art.read("joints")).max() < 1e-12
+    times = 0.5 + (100 + np.arange(T)) / FPS  # source t0 + chunk start
+    assert np.allclose(trc.times, times, rtol=0, atol=1e-12)
+    mot = read_mot(out["mot"])
+    assert np.allclose(mot.times, times, rtol=0, atol=1e-12)
+    up = "xyz"[1 if up_axis == "y" else 2]
+    loaded = mot.column("ground_force_r_vy" if up == "y" else "ground_force_r_vz") >= 1.0
+    assert loaded.all()
+    # our ground plane z = 0 is at up = -shift in the source (metres)
+    assert np.allclose(mot.column(f"ground_force_r_p{up}"), -0.037)
+
+
+@pytest.mark.parametrize("trc_source", [False, True])
+def test_grf_mot_round_trip_keeps_resultant_and_moment(tmp_path, trc_source):
+    ingest = _trc_ingest(tmp_path / "ingest.h5", "y", 0.001, shift=-0.021) if trc_source else None
+    art, out = _export_opensim(tmp_path, ingest)
+    shift = -0.021 if trc_source else 0.0
+    mot = read_mot(out["mot"])
+    assert mot.columns[:10] == ("time", "ground_force_l_vx", "ground_force_l_vy",
+                                "ground_force_l_vz", "ground_force_l_px", "ground_force_l_py",
+                                "ground_force_l_pz", "ground_torque_l_x", "ground_torque_l_y",
+                                "ground_torque_l_z")  # fmt: skip
+    assert mot.columns[10:] == tuple(c.replace("_l_", "_r_") for c in mot.columns[1:10])
+    forces, points = art.read("contact/forces"), art.read("contact/points")
+    for foot, s in enumerate("lr"):
+        f_file, p_file, tau_file = (
+            np.stack([mot.column(f"{kind}{a}") for a in "xyz"], 1)
+            for kind in (f"ground_force_{s}_v", f"ground_force_{s}_p", f"ground_torque_{s}_")
+        )
+        f = f_file @ Y_UP.T
+        p = p_file @ Y_UP.T + [0.0, 0.0, shift]
+        tau = tau_file @ Y_UP.T
+        # the resultant is the sum of the foot's 4 contact forces
+        mine = forces[:, 4 * foot : 4 * foot + 4]
+        assert np.allclose(f, mine.sum(1), rtol=1e-13, atol=1e-12)
+        # the moment about the origin, point by point
+        ref = np.zeros((T, 3))
+        for i in range(T):
+            for k in range(4 * foot, 4 * foot + 4):
+                ref[i] += np.cross(points[i, k], forces[i, k])
+        loaded = f[:, 2] >= 1.0
+        assert loaded.sum() == (T - 2 if foot == 0 else T)  # left unloaded at frames 2 and 3
+        got = np.cross(p, f) + tau
+        assert np.allclose(got[loaded], ref[loaded], rtol=1e-10, atol=1e-9)
+        assert np.allclose(p[loaded, 2], 0.0, atol=1e-12)  # CoP on our ground plane
+        assert (tau_file[:, [0, 2]] == 0).all()  # a free torque about the vertical (file y)
+        assert (p_file[~loaded] == 0).all() and (tau_file[~loaded] == 0).all()  # OpenSim's 0
+        # the moment about another point is kept too: the reduction is exact
+        q = np.array([0.3, -1.0, 0.8])
+        ref_q = ref - np.cross(q, mine.sum(1))
+        assert np.allclose(np.cross(p - q, f)[loaded] + tau[loaded], ref_q[loaded], atol=1e-9)
+
+
+def test_opensim_exports_need_the_contact_points(tmp_path):
+    m = _motion()
+    joints, glob = kinematics.forward_kinematics_np(**m)
+    datasets = motion_datasets({**m, "joints": joints, "global_quat": glob})
+    datasets.update(
+        {"contact/forces": (np.zeros((T, 8, 3)), "N"), "contact/c": (np.zeros((T, 8)), "1")}
+    )
+    write_artifact(tmp_path / "p.h5", "physfit", FPS, datasets)
+    with pytest.raises(ArtifactError, match=r"p\.h5.*contact/points"):
+        export.chunk_export(tmp_path / "p.h5", tmp_path / "e/a.bvh", tmp_path / "e/a.csv",
+                            out_trc=tmp_path / "e/a.trc", out_mot=tmp_path / "e/a.mot")  # fmt: skip
+    assert not (tmp_path / "e").exists() or not any((tmp_path / "e").iterdir())
+
+
+def test_export_rule_writes_the_opensim_files():
+    rules = (REPO / "workflow/rules/report.smk").read_text()
+    assert 'trc=CHUNK_DIR + "/export/physfit.trc"' in rules
+    assert 'mot=CHUNK_DIR + "/export/physfit_grf.mot"' in rules
+    assert '"physfit.trc", "physfit_grf.mot")' in rules  # in all_chunk_exports()
+    script = (REPO / "scripts/export.py").read_text()
+    assert "snakemake.output.trc" in script and "snakemake.output.mot" in script
+    assert 'snakemake.input.get("ingest")' in script
 
 
 BLENDER_SCRIPT = """

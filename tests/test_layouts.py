@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from physmotion import skeleton
-from physmotion.layouts import DERIVED_CONFIDENCE, LAYOUTS, get_layout, to_canonical
+from physmotion.errors import InputError
+from physmotion.layouts import (
+    DERIVED_CONFIDENCE,
+    LAYOUTS,
+    get_layout,
+    guess_layout,
+    match_keypoint_names,
+    to_canonical,
+)
 
 J = skeleton.JOINT_NAMES.index
 
@@ -109,3 +117,81 @@ def test_wrong_shapes_and_unknown_layout():
         to_canonical(np.zeros((2, 17, 2)), np.zeros((2, 17)), get_layout("blazepose33"))
     with pytest.raises(KeyError, match="known: "):
         get_layout("openpose25")
+
+
+# Pose2Sim's marker names (its skeletons.py): HALPE_26 and COCO_17 as its TRC files list them.
+POSE2SIM_HALPE26 = ["Hip", "RHip", "RKnee", "RAnkle", "RBigToe", "RSmallToe", "RHeel", "LHip",
+                    "LKnee", "LAnkle", "LBigToe", "LSmallToe", "LHeel", "Neck", "Head", "Nose",
+                    "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist"]  # fmt: skip
+POSE2SIM_COCO17 = ["RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle", "Nose", "RShoulder",
+                   "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist"]  # fmt: skip
+
+
+def test_match_keypoint_names_reads_pose2sim_spelling():
+    idx = match_keypoint_names("halpe26", POSE2SIM_HALPE26)
+    halpe = get_layout("halpe26")
+    expect = {"hip": 0, "right_hip": 1, "right_big_toe": 4, "right_small_toe": 5, "right_heel": 6,
+              "left_hip": 7, "left_small_toe": 11, "neck": 13, "head": 14, "nose": 15,
+              "right_shoulder": 16, "left_wrist": 21}  # fmt: skip
+    for name, i in expect.items():
+        assert idx[halpe.index(name)] == i, name
+    # Pose2Sim's HALPE_26 has no eyes or ears
+    for name in ("left_eye", "right_eye", "left_ear", "right_ear"):
+        assert idx[halpe.index(name)] == -1
+    assert (idx >= 0).sum() == 22
+
+
+def test_match_keypoint_names_snake_case_mixed_case_and_first_duplicate():
+    names = ["RIGHT_KNEE", "left hip", "Left_Hip", "lknee", "x"]
+    idx = match_keypoint_names(get_layout("coco17"), names)
+    coco = get_layout("coco17")
+    assert idx[coco.index("right_knee")] == 0
+    assert idx[coco.index("left_hip")] == 1  # the first of two names for it
+    assert idx[coco.index("left_knee")] == 3
+    assert (idx >= 0).sum() == 3
+    # BlazePose's toe tip is Pose2Sim's BigToe; VideoPose3D's ankle is RFoot
+    assert match_keypoint_names("blazepose33", ["LBigToe"])[
+        get_layout("blazepose33").index("left_foot_index")] == 0  # fmt: skip
+    assert match_keypoint_names("h36m17", ["a", "RFoot"])[
+        get_layout("h36m17").index("right_ankle")] == 1  # fmt: skip
+
+
+def test_keypoint_keys_are_unique_within_each_layout():
+    from physmotion.layouts import _keypoint_keys
+
+    for name, layout in LAYOUTS.items():
+        seen: dict[str, str] = {}
+        for keypoint in layout.names:
+            for key in _keypoint_keys(name, keypoint):
+                assert seen.setdefault(key, keypoint) == keypoint, (name, key)
+
+
+# fmt: off
+VIDEOPOSE3D_H36M17 = ["Hip", "RHip", "RKnee", "RFoot", "LHip", "LKnee", "LFoot", "Spine", "Thorax",
+                      "Neck/Nose", "Head", "LShoulder", "LElbow", "LWrist", "RShoulder", "RElbow",
+                      "RWrist"]
+BLAZEPOSE_PART = ["nose", "left_eye_inner", "left_eye", "left_ear", "right_ear", "mouth_left",
+                  "left_shoulder", "right_shoulder", *POSE2SIM_COCO17[:6], "left_heel",
+                  "right_heel", "left_foot_index"]
+# fmt: on
+
+
+@pytest.mark.parametrize(
+    ("names", "expected"),
+    [
+        (POSE2SIM_HALPE26, "halpe26"),
+        (POSE2SIM_COCO17, "coco17"),  # also in HALPE and BlazePose: the smaller layout wins
+        (list(skeleton.JOINT_NAMES), "physmotion24"),
+        (VIDEOPOSE3D_H36M17, "h36m17"),
+        (BLAZEPOSE_PART, "blazepose33"),
+    ],
+)
+def test_guess_layout(names, expected):
+    assert guess_layout(names).name == expected
+
+
+def test_guess_layout_names_the_problem():
+    with pytest.raises(InputError, match=r"LHip, RHip, marker1.*coco17.*LHip"):
+        guess_layout(["LHip", "RHip", "marker1"])  # hips but too few joints
+    with pytest.raises(InputError, match="both hips"):
+        guess_layout([*POSE2SIM_COCO17[:2], *POSE2SIM_COCO17[4:]])  # no LHip: no pelvis

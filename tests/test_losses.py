@@ -559,9 +559,11 @@ def test_default_weights_are_table_6():
         "w_pacc": 0.15, "w_thetaacc": 1e-4,
     }  # fmt: skip
     # every unweighted term of this module has a weight and stated units, except the ground
-    # prior, which is not in the paper (its default weight is the kinematic fit's)
-    assert all(f"w_{name}" in DEFAULT_WEIGHTS for name in losses.TERM_UNITS if name != "ground")
-    assert "ground" in losses.TERM_UNITS and "w_ground" not in DEFAULT_WEIGHTS
+    # prior and the world-frame 3D term, which are not in the paper (their default weights
+    # are the kinematic fit's)
+    extra = ("ground", "world3d")
+    assert all(f"w_{name}" in DEFAULT_WEIGHTS for name in losses.TERM_UNITS if name not in extra)
+    assert all(n in losses.TERM_UNITS and f"w_{n}" not in DEFAULT_WEIGHTS for n in extra)
 
 
 def test_weighted_sum_keeps_terms_by_name():

@@ -455,7 +455,10 @@ def _tiny_fit(n: int = 12, on_ground: bool = False, zero_forces: bool = False, s
         with torch.no_grad():
             for p in forces.parameters():
                 p.add_(torch.as_tensor(rng.normal(0, 0.5 / 30.0, p.shape)))
-    det = _detections(gt.joints, confidence=0.9)
+    # world-frame 3D detections as well (backend trajectory), so that term is on too
+    det = dataclasses.replace(
+        _detections(gt.joints, confidence=0.9), trajectory3d=torch.as_tensor(gt.joints) + 0.01
+    )
     # every term on, the (default-off) ground prior too, so each one's gradient is checked
     kin_weights = {**kf.DEFAULT_CONFIG["weights"], "w_ground": 1000.0}
     kin_loss = kf.KinfitLoss(det, kin_weights, FPS, ss, _prior())

@@ -231,3 +231,24 @@ def test_config_section_is_schema_checked():
     bad["shape_space"]["components"] = 0
     with pytest.raises(ConfigError, match=r"shape_space\.components"):
         validate_config(bad, schema)
+
+
+def test_personal_shape_space_is_the_given_body_with_a_free_size():
+    from physmotion.shape import ShapeSpace, personal_shape_space
+
+    rng = np.random.default_rng(3)
+    shared = ShapeSpace(
+        mean=skeleton.TEMPLATE_BONE_LENGTHS.copy(),
+        basis=np.vstack([np.ones(23), rng.normal(size=(2, 23))]),
+        prior_std=np.array([0.06, 0.1, 0.1]),
+    )
+    body = skeleton.TEMPLATE_BONE_LENGTHS * rng.uniform(0.8, 1.2, 23)
+    own = personal_shape_space(shared, body)
+    beta = torch.tensor([[0.0], [np.log(1.1)]], dtype=torch.float64)
+    lengths = own.bone_lengths(beta).numpy()
+    np.testing.assert_allclose(lengths[0], body)  # beta = 0: the measured body
+    np.testing.assert_allclose(lengths[1], 1.1 * body)  # the one direction: uniform size
+    np.testing.assert_allclose(own.prior_std, [0.06])
+    np.testing.assert_allclose(
+        own.beta_from_bone_lengths(torch.as_tensor(1.1 * body)), [np.log(1.1)]
+    )

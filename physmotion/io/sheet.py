@@ -12,6 +12,10 @@ from physmotion.errors import InputError
 
 REQUIRED_COLUMNS = ("subject", "sequence", "action", "file", "split")
 SPLITS = ("train", "val")
+PATH_COLUMNS = ("detections", "forces")
+"""Optional columns naming a per-sequence file relative to the root (a detections file,
+docs/detections.md; a ground-reaction .mot, docs/forces.md); the resolved path is added as
+``<column>_path`` ("" where the field is empty)."""
 
 
 def sanitize(name: str) -> str:
@@ -60,6 +64,16 @@ def read_sheet(sheet: str | os.PathLike, root: str | os.PathLike) -> pd.DataFram
                 f"{where}: file '{row['file']}' not found under the dataset root '{root}' "
                 f"(looked for {path})"
             )
+    for col in PATH_COLUMNS:  # optional per-sequence files, relative to root like `file`
+        if col not in df.columns:
+            continue
+        for _, row in df.iterrows():
+            if row[col] and not (root / row[col]).is_file():
+                raise InputError(
+                    f"{sheet}, line {row['line']}: {col} file '{row[col]}' not found under the "
+                    f"dataset root '{root}' (looked for {root / row[col]})"
+                )
+        df[f"{col}_path"] = [str(root / f) if f else "" for f in df[col]]
     df["subject"] = df["subject"].map(sanitize)
     df["sequence"] = df["sequence"].map(sanitize)
     df["path"] = [str(root / f) for f in df["file"]]

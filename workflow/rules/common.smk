@@ -6,6 +6,7 @@ from physmotion.config import ConfigError, evaluation_rates, load_schema, valida
 from physmotion.dag import build_chunk_table, enabled_datasets, fitted_datasets
 from physmotion.detections import noise_params
 from physmotion.errors import InputError
+from physmotion.precomputed import check_detections_listed
 from physmotion.synthesis.settings import workflow_train_config
 
 try:
@@ -14,6 +15,7 @@ try:
     evaluation_rates(config["fps"], config["evaluate"].get("extra_fps"))
     SYNTHESIS_TRAIN = workflow_train_config(config.get("synthesis") or {})  # synthesis.train
     CHUNKS = build_chunk_table(config)
+    check_detections_listed(config, CHUNKS)  # backend precomputed: a file for every sequence
 except InputError as exc:  # a one-line message naming the file/key and the fix
     sys.exit(f"physmotion: {exc}")
 
@@ -32,7 +34,7 @@ wildcard_constraints:
 
 # Dataset formats whose ingest.h5 is measured motion (ground truth). Chunks of other formats
 # (video, detections) get the plausibility metrics only and cannot feed synthesis.
-GROUND_TRUTH_FORMATS = ("bvh", "h36m")
+GROUND_TRUTH_FORMATS = ("bvh", "h36m", "trc")
 
 
 def has_ground_truth(dataset):

@@ -1,8 +1,11 @@
 rule ingest:
-    """Parse one motion-capture file (BVH, or a Human3.6M take: docs/datasets.md), retarget to
-    the canonical skeleton, resample, cut a chunk."""
+    """Parse one motion-capture file (BVH, a Human3.6M take, an OpenSim TRC: docs/datasets.md),
+    retarget to the canonical skeleton, resample, cut a chunk; with the sequence's measured
+    ground reactions (a .mot) where the sheet names one."""
     input:
         motion=lambda wc: chunk_row(wc)["path"],
+        # measured ground reactions (sheet column `forces`), if any
+        forces=lambda wc: chunk_row(wc)["forces"] or [],
     output:
         CHUNK_DIR + "/ingest.h5",
     log:

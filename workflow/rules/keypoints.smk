@@ -42,7 +42,14 @@ def h36m_camera_name(wc):
 
 def from_video(dataset):
     """Keypoints from a pose model on video: format video, or h36m with a `backend`."""
-    return dataset["format"] == "video" or (dataset["format"] == "h36m" and bool(dataset.get("backend")))
+    if dataset.get("backend") == "precomputed":  # a detections file instead
+        return False
+    return dataset["format"] == "video" or (
+        dataset["format"] == "h36m" and dataset.get("backend") in VIDEO_BACKENDS
+    )
+
+
+VIDEO_BACKENDS = ("blazepose", "onnx")
 
 
 def keypoints_inputs(wc):
@@ -51,6 +58,8 @@ def keypoints_inputs(wc):
     dataset has one); Human3.6M with a `backend`: the take's video, the camera file and the
     ground truth (whose ground placement the camera follows)."""
     dataset = config["datasets"][wc.dataset]
+    if dataset.get("backend") == "precomputed":
+        return precomputed_inputs(wc)
     if from_video(dataset):
         if dataset["format"] == "h36m":
             inputs = {
@@ -71,8 +80,24 @@ def keypoints_inputs(wc):
     return inputs
 
 
+def precomputed_inputs(wc):
+    """Backend `precomputed` (docs/detections.md): the sequence's detections file, and for its
+    frame-rate and length checks the chunk's ground truth (or, without one, the video)."""
+    row = chunk_row(wc)
+    inputs = {"detections": row["detections"]}
+    if has_ground_truth(wc.dataset):
+        inputs["ingest"] = CHUNK_DIR.format(**wc) + "/ingest.h5"
+    else:
+        inputs["video"] = row["path"]
+    return inputs
+
+
 def keypoints_options(wc):
     dataset = config["datasets"][wc.dataset]
+    if dataset.get("backend") == "precomputed":  # no `keypoints` setting concerns a file
+        row = chunk_row(wc)
+        return {**chunk_meta(wc), "backend": "precomputed", "fps": config["fps"],
+                "chunk_start": int(row["start"]), "chunk_stop": int(row["stop"])}
     section = config["keypoints"]
     if not from_video(dataset):  # the video detectors' settings do not concern the simulator
         section = {k: v for k, v in section.items() if k != "video"}
@@ -85,6 +110,8 @@ def keypoints_options(wc):
         camera = {"calibration": h36m_cameras_file(dataset), "name": h36m_camera_name(wc)}
         section = {**section, "camera": camera}
     options = {**chunk_meta(wc), "keypoints": section, "fps": config["fps"]}
+    if dataset.get("backend") == "trajectory":  # trc: the TRC's own 3D points as detections
+        options["backend"] = "trajectory"
     if from_video(dataset):
         row = chunk_row(wc)
         dataset_config = {k: dataset.get(k) for k in ("backend", "calibration", "focal_px")}
@@ -107,7 +134,7 @@ rule keypoints:
     """Per-frame 2D + 3D keypoints with confidences: backend `simulated` (a virtual camera, or
     Human3.6M's real one, and a monocular-detector noise model applied to the ground truth) for
     motion capture; `blazepose` or `onnx` (a pose model on the frames, left/right flips
-    repaired) for video."""
+    repaired) for video; `precomputed`: a detections file per sequence (docs/detections.md)."""
     input:
         unpack(keypoints_inputs),
     output:

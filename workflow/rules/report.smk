@@ -101,6 +101,32 @@ def all_report_tables():
     return [f"{R}/{d}/tables/estimation.html" for d in fitted_datasets(config)]
 
 
+rule grf_report_table:
+    """The ground-reaction-force table (tables/grf.md, rule grf_table in grf.smk) as an HTML
+    page for the report."""
+    input:
+        R + "/{dataset}/tables/grf.md",
+    output:
+        report(
+            R + "/{dataset}/tables/grf.html",
+            caption="../report/grf_table.rst",
+            category="Tables",
+            subcategory="dataset {dataset}",
+            labels={"dataset": "{dataset}", "table": "ground reaction forces"},
+        ),
+    log:
+        R + "/logs/{dataset}/grf_report_table.log",
+    benchmark:
+        R + "/benchmarks/{dataset}/grf_report_table.tsv"
+    params:
+        options=lambda wc: {"dataset": wc.dataset, "fps": config["fps"]},
+    resources:
+        **job_resources("grf_report_table"),
+    threads: 1
+    script:
+        "../../scripts/report_tables.py"
+
+
 # Renders and exports per chunk (docs/report.md "Renders", "Export"); each has an `enabled`
 # switch in its config section that takes it out of `rule all`.
 def render_config():
@@ -146,12 +172,16 @@ rule render:
 
 rule export:
     """The physics fit of one chunk as a BVH (Y up, metres: opens in Blender with the default
-    import settings) and its contact forces and states as CSV."""
+    import settings), its contact forces and states as CSV, and for OpenSim its joints as a TRC
+    and its per-foot ground reactions as a .mot (a TRC dataset's own frame; docs/forces.md)."""
     input:
+        unpack(lambda wc: {"ingest": CHUNK_DIR.format(**wc) + "/ingest.h5"} if has_ground_truth(wc.dataset) else {}),
         physfit=CHUNK_DIR + "/physfit.h5",
     output:
         bvh=CHUNK_DIR + "/export/physfit.bvh",
         csv=CHUNK_DIR + "/export/contacts.csv",
+        trc=CHUNK_DIR + "/export/physfit.trc",
+        mot=CHUNK_DIR + "/export/physfit_grf.mot",
     log:
         LOG_DIR + "/export.log",
     benchmark:
@@ -176,4 +206,5 @@ def all_chunk_renders():
 def all_chunk_exports():
     if not export_config().get("enabled", True):
         return []
-    return [p for name in ("physfit.bvh", "contacts.csv") for p in all_chunk_outputs(f"export/{name}")]
+    names = ("physfit.bvh", "contacts.csv", "physfit.trc", "physfit_grf.mot")
+    return [p for name in names for p in all_chunk_outputs(f"export/{name}")]

@@ -23,7 +23,12 @@ properties:
       if: {properties: {format: {const: h36m}}}
       else: {required: [root, sheet]}
       properties:
-        format: {enum: [bvh, h36m, video], description: "bvh: motion capture (BVH, optionally .bvh.gz); h36m: Human3.6M's 3D positions (docs/datasets.md); video: monocular video files (docs/video.md)"}
+        format: {enum: [bvh, h36m, video, trc], description: "bvh: motion capture (BVH, optionally .bvh.gz); h36m: Human3.6M's 3D positions (docs/datasets.md); video: monocular video files (docs/video.md); trc: OpenSim TRC 3D keypoint trajectories, optionally with force plates (docs/datasets.md 'Format trc', docs/forces.md)"}
+        up_axis: {enum: [y, z], default: y, description: "trc: the file's up axis (OpenSim: y)"}
+        length_unit_m: {type: number, exclusiveMinimum: 0, description: "trc: metres per file unit (default: from the file's Units field)"}
+        layout: {type: string, default: auto, description: "trc: the markers' keypoint layout (physmotion24, halpe26, coco17, ...: physmotion/layouts.py; auto: the layout whose names match best)"}
+        max_gap_s: {type: number, minimum: 0, default: 0.1, description: "trc: longest marker gap (s) filled by linear interpolation; a longer gap is an error"}
+        forces_cop_unit_m: {type: number, exclusiveMinimum: 0, default: 1.0, description: "trc: metres per unit of the force file's centre-of-pressure columns (OpenSim: m)"}
         root: {type: string, description: "folder the sheet's `file` column is relative to (h36m: default h36m_root)"}
         sheet: {type: string, description: "TSV sample sheet: subject, sequence, action, file, split (h36m: generated, not given)"}
         source: {enum: [auto, npz, cdf], default: auto, description: "h36m: VideoPose3D's data_3d_h36m.npz in the root, or the release's <subject>/MyPoseFeatures/D3_Positions/*.cdf (auto: the npz where it exists)"}
@@ -53,7 +58,8 @@ properties:
         enabled: {type: boolean, default: true}
         ground_offset_m: {type: number, default: 0.0}
         fit: {type: boolean, default: true, description: "false: only the priors learn from this dataset (no fits, tables or plots of its chunks)"}
-        backend: {enum: [blazepose, onnx], description: "video: the pose detector (keypoints.video.<backend> has its options); h36m: the same on the release's videos <subject>/Videos/<take>.<camera>.mp4 (absent: detections simulated through the real camera)"}
+        backend: {enum: [simulated, blazepose, onnx, precomputed, trajectory], description: "where the chunk's detections come from. simulated (the default for bvh, h36m, trc): a virtual (h36m: the real) camera and the noise model on the ground truth; video: blazepose or onnx, the pose detector (keypoints.video.<backend> has its options); h36m: the same on the release's videos <subject>/Videos/<take>.<camera>.mp4; precomputed (bvh, h36m, trc, video): a detections file per sequence, sheet column `detections` (h36m: the `detections` pattern; docs/detections.md); trajectory (trc): the TRC's 3D trajectories themselves as world-frame 3D detections, confidence 1"}
+        detections: {type: string, description: "h36m with backend precomputed: each take's detections file, a pattern relative to the root with the fields {subject}, {take} (as the release names it), {sequence} (our spelling) and {camera}, e.g. '{subject}/Detections/{take}.{camera}.h5' (docs/detections.md)"}
         calibration: {type: string, description: "video: a Pose2Sim calibration TOML (z-up scene frame); the sheet column `camera` names the table"}
         focal_px: {type: number, exclusiveMinimum: 0, description: "video without calibration: focal length (default: the larger image side)"}
         reference_views:
@@ -193,6 +199,7 @@ properties:
       tolerance_change: {type: number, minimum: 0, description: stop when the loss change or the step is below this}
       knot_every: {type: integer, minimum: 1, description: frames between spline knots}
       base: {enum: [smooth, spline], description: "offsets from the smoothed motion, or from its least-squares spline"}
+      body: {enum: [shape_space, detected], description: "the body the fits may take: the learned shape space (beta), or detected: the input motion's own proportions with a free size (metric 3D detections such as a TRC, whose subject the shape space cannot reproduce)"}
       beta_init: {enum: [detections, zero], description: "initial shape: the 3D detections' bone lengths, or the mean body"}
       beta_init_max_std: {type: number, minimum: 0, description: initial beta clipped to this many prior std}
       beta_prior_center: {enum: [detections, mean], description: "centre of the shape prior: the initial (detected) body, or the mean body"}
@@ -209,6 +216,7 @@ properties:
         properties:
           w_2d: {type: number, minimum: 0}
           w_3d: {type: number, minimum: 0}
+          w_world3d: {type: number, minimum: 0, description: "world-frame 3D term of 3D detections without a camera (backend trajectory; not in the paper)"}
           w_scale: {type: number, minimum: 0}
           w_beta: {type: number, minimum: 0}
           w_gmm: {type: number, minimum: 0}
@@ -263,12 +271,23 @@ properties:
         properties:
           w_2d: {type: number, minimum: 0}
           w_3d: {type: number, minimum: 0}
+          w_world3d: {type: number, minimum: 0, description: "world-frame 3D term of 3D detections without a camera (backend trajectory; not in the paper)"}
           w_scale: {type: number, minimum: 0}
           w_beta: {type: number, minimum: 0}
           w_gmm: {type: number, minimum: 0}
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
           w_ground: {type: number, minimum: 0, description: "ground prior: the lowest foot point of each frame on the floor (not in the paper, docs/kinfit.md)"}
+
+  grf:
+    type: object
+    additionalProperties: false
+    description: "estimated vs measured ground reaction forces (chunks whose sheet row names a `forces` file; docs/forces.md)"
+    properties:
+      stance_force_N: {type: number, minimum: 0, default: 20.0, description: "a measured foot is in stance above this vertical force (N)"}
+      contact_height_m: {type: number, exclusiveMinimum: 0, default: 0.1, description: "kinematic contact: the foot's lowest contact point under this height (m) ..."}
+      contact_speed_mps: {type: number, exclusiveMinimum: 0, default: 1.0, description: "... and slower than this (m/s); for the scored frames (ground truth) and the kinematic baselines"}
+      com_lowpass_hz: {type: number, minimum: 0, default: 6.0, description: "low-pass of the centre of mass before its second differences (0: none)"}
 
   evaluate:
     type: object
