@@ -89,6 +89,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   min_confidence: 0.3         # keypoints below this confidence are ignored
   sigma_px: 100.0             # Geman-McClure scale of the 2D term
   ground_sigma_m: 0.02        # ground prior: a lowest foot point higher than this pulls little
+  ground_points: lowest       # ground prior on each frame's lowest foot point (lowest | foot_flat | per_foot)
   gmm_approximation: exact
   progress: true              # tqdm bar with the loss on stderr
   log_every: 50

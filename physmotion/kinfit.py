@@ -84,6 +84,7 @@ from physmotion.kinematics import forward_kinematics, rest_offsets
 from physmotion.losses import (
     DEFAULT_WEIGHTS,
     GM_SIGMA_PX,
+    GROUND_POINTS,
     GROUND_SIGMA_M,
     TERM_UNITS,
     beta_prior,
@@ -175,6 +176,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "progress": True,
     "log_every": 50,
     "ground_sigma_m": GROUND_SIGMA_M,
+    "ground_points": "lowest",
     "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS}
     | TUNED_WEIGHTS
     | {"w_world3d": WORLD_3D_WEIGHT},
@@ -232,6 +234,7 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
         "min_confidence": lambda v: 0.0 <= float(v) <= 1.0,
         "sigma_px": lambda v: float(v) > 0,
         "ground_sigma_m": lambda v: float(v) > 0,
+        "ground_points": lambda v: v in GROUND_POINTS,
         "gmm_approximation": lambda v: v in ("exact", "max"),
         "tolerance_grad": lambda v: float(v) >= 0,
         "tolerance_change": lambda v: float(v) >= 0,
@@ -562,6 +565,7 @@ class KinfitLoss:
     gmm_approximation: str = "exact"
     beta_center: Tensor | None = None
     ground_sigma_m: float = GROUND_SIGMA_M
+    ground_points: str = "lowest"
     _weighted: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def weighted_keypoints(self, like: Tensor) -> dict[str, tuple[Tensor, Tensor]]:
@@ -638,7 +642,7 @@ class KinfitLoss:
                     out[name] = smooth[name]
         if w["w_ground"] > 0:
             points = contact_points(motion.joints, motion.global_quat, motion.bone_lengths)
-            out["ground"] = ground_contact_loss(points, self.ground_sigma_m)
+            out["ground"] = ground_contact_loss(points, self.ground_sigma_m, self.ground_points)
         return out
 
     def __call__(self, model: KinematicModel) -> tuple[Tensor, dict[str, Tensor]]:
@@ -949,6 +953,7 @@ def prepare_fit(
         str(cfg["gmm_approximation"]),
         beta0.clone() if cfg["beta_prior_center"] == "detections" else None,
         ground_sigma_m=float(cfg["ground_sigma_m"]),
+        ground_points=str(cfg["ground_points"]),
     )
     log.info(
         "%s: %d frames, %d knots, %d parameters; initial body: mean bone %.4f m (IK %.4f m, "

@@ -392,16 +392,42 @@ GROUND_SIGMA_M = 0.02
 """Default scale (m) above which a lifted lowest foot point stops pulling (flight phases)."""
 
 
-def ground_contact_loss(points: Tensor, sigma_m: float = GROUND_SIGMA_M) -> Tensor:
-    """Robust squared height of each frame's lowest foot point, mean over frames (m^2).
+GROUND_POINTS: tuple[str, ...] = ("lowest", "foot_flat", "per_foot")
+"""Which foot points the ground prior puts on the floor (``kinfit.ground_points``; see
+:func:`ground_contact_loss`)."""
+
+
+def _ground_rho(h: Tensor, sigma_m: float) -> Tensor:
+    """``h^2`` below the floor, Geman-McClure ``sigma^2 h^2 / (h^2 + sigma^2)`` above it."""
+    h2 = h * h
+    above = sigma_m**2 * h2 / (h2 + sigma_m**2)
+    return torch.where(h < 0, h2, above)
+
+
+def ground_contact_loss(
+    points: Tensor, sigma_m: float = GROUND_SIGMA_M, mode: str = "lowest"
+) -> Tensor:
+    """Robust squared height of foot points on the floor, mean over frames (m^2).
 
     ``points``: (T, P, 3) world contact points (z up, ground z = 0), e.g.
-    ``contacts.contact_points``. ``h`` is the lowest point's height in each frame (a hard
-    minimum: a soft one would sit ``temperature log P`` below it and so bias the feet up).
-    Below the ground the cost is ``h^2``; above it Geman-McClure, ``sigma^2 h^2 / (h^2 +
-    sigma^2)``: both ``h^2`` to first order at 0, and saturating at ``sigma^2`` so that frames
-    with both feet in the air (running, jumping) pull little. Zero when the lowest point of
-    every frame is on the ground.
+    ``contacts.contact_points``. Each chosen height ``h`` costs ``rho(h)``: below the ground
+    ``h^2``; above it Geman-McClure, ``sigma^2 h^2 / (h^2 + sigma^2)``: both ``h^2`` to first
+    order at 0, and saturating at ``sigma^2`` so that frames with both feet in the air
+    (running, jumping) pull little. Minima are hard (a soft one would sit ``temperature log
+    P`` below the lowest point and so bias the feet up). ``mode`` chooses the heights:
+
+    * ``lowest``: each frame's lowest point (any ``P``). Met by tipping one foot onto a corner.
+    * ``foot_flat``: per foot, the mean of ``rho`` of its toe pair's and of its heel pair's
+      minimum; per frame, the smaller of the two feet's: the best-placed foot must be flat
+      (heel and toe down), not on one corner; a foot in heel strike or toe-off has its other
+      end saturate past ``sigma``, and a swing foot costs nothing.
+    * ``per_foot``: each foot's lowest point, mean over the two feet (a swing foot well above
+      ``sigma`` costs about ``sigma^2`` and pulls little).
+
+    The last two need ``P = 8`` in ``contacts.CONTACT_NAMES`` order: the left foot's 4 points,
+    then the right's, each ``toe_a, toe_b, heel_a, heel_b``. Each is per-frame mean of ``rho``
+    over its heights, so it is 0 with the chosen points on the floor and equals ``lowest`` for
+    a flat foot at one height.
 
     Why: monocular depth is ambiguous up to the body's size, and the kinematic loss has no cue
     to it but the detected size (docs/kinfit.md "Ground prior"). The calibrated camera sees the
@@ -409,10 +435,22 @@ def ground_contact_loss(points: Tensor, sigma_m: float = GROUND_SIGMA_M) -> Tens
     """
     if not sigma_m > 0:
         raise ValueError(f"ground_contact_loss: sigma_m must be > 0, got {sigma_m}")
-    h = points[..., 2].amin(dim=-1)
-    h2 = h * h
-    above = sigma_m**2 * h2 / (h2 + sigma_m**2)
-    return torch.where(h < 0, h2, above).mean()
+    if mode not in GROUND_POINTS:
+        raise ValueError(f"ground_contact_loss: mode must be one of {GROUND_POINTS}, got {mode!r}")
+    z = points[..., 2]
+    if mode == "lowest":
+        return _ground_rho(z.amin(dim=-1), sigma_m).mean()
+    if z.shape[-1] != 8:
+        raise ValueError(f"ground_contact_loss: mode {mode!r} needs 8 points, got {z.shape[-1]}")
+    feet = z.reshape(*z.shape[:-1], 2, 4)
+    toe = feet[..., :2].amin(dim=-1)  # (T, 2): per foot
+    heel = feet[..., 2:].amin(dim=-1)
+    if mode == "per_foot":
+        return _ground_rho(torch.minimum(toe, heel), sigma_m).mean()
+    # each foot's flatness cost; the frame's is the smaller (the best-placed foot): continuous,
+    # unlike that of the foot with the lowest point, which jumps when the feet swap
+    flat = 0.5 * (_ground_rho(toe, sigma_m) + _ground_rho(heel, sigma_m))
+    return flat.amin(dim=-1).mean()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -470,6 +470,7 @@ def prepare_physics(
             if kin_cfg["beta_prior_center"] == "detections"
             else None,
             ground_sigma_m=float(kin_cfg["ground_sigma_m"]),
+            ground_points=str(kin_cfg["ground_points"]),
         )
         info = {"scale_init": float(scale0), "beta_init": beta0.numpy().tolist()}
     with torch.no_grad():

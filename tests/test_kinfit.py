@@ -429,6 +429,10 @@ def test_config_errors_name_the_key():
         kf.resolve_config({"weights": {"w_foo": 1.0}})
     with pytest.raises(InputError, match=r"kinfit\.base"):
         kf.resolve_config({"base": "values"})
+    with pytest.raises(InputError, match=r"kinfit\.ground_points"):
+        kf.resolve_config({"ground_points": "flat"})
+    assert kf.resolve_config({"ground_points": "foot_flat"})["ground_points"] == "foot_flat"
+    assert kf.DEFAULT_CONFIG["ground_points"] == "lowest"  # the prior as before (issue 4)
     cfg = kf.resolve_config({"weights": {"w_pacc": 0.5}})
     assert cfg["weights"]["w_pacc"] == 0.5 and cfg["weights"]["w_2d"] == 1e-3
 

@@ -701,3 +701,105 @@ def test_ground_contact_loss_gradcheck_and_only_the_lowest_point_moves():
     assert np.all((grad[..., 2] != 0).sum(-1) == 1)  # one point per frame: the lowest
     with pytest.raises(ValueError, match="sigma_m"):
         losses.ground_contact_loss(pts, 0.0)
+
+
+def _two_feet(left_pitch: float, right_lift: float, left_drop: float = 0.0) -> torch.Tensor:
+    """(1, 8, 3) contact points (``contacts.contact_points``) of a left foot pitched by
+    ``left_pitch`` rad about the lateral axis and lowered until its lowest corner is
+    ``left_drop`` below the floor, and a flat right foot ``right_lift`` m up."""
+    from physmotion.contacts import BOX_Z, FOOT_BONES, contact_points
+
+    bones = torch.full((1, 23), 0.14, dtype=torch.float64)
+    quat = torch.zeros(1, 24, 4, dtype=torch.float64)
+    quat[..., 0] = 1.0
+    quat[0, 7] = torch.tensor([np.cos(left_pitch / 2), np.sin(left_pitch / 2), 0.0, 0.0])
+    joints = torch.zeros(1, 24, 3, dtype=torch.float64)
+    joints[0, 8] = torch.tensor([-0.2, 0.0, 0.0])
+    pts = contact_points(joints, quat, bones)
+    assert bones[0, FOOT_BONES[0]] == 0.14 and np.ptp(pts[0, 4:, 2].numpy()) < 1e-12
+    assert pts[0, 4:, 2].mean() == pytest.approx(BOX_Z[0] * 0.14, abs=1e-8)
+    pts[:, :4, 2] -= pts[:, :4, 2].min() + left_drop
+    pts[:, 4:, 2] = right_lift
+    return pts
+
+
+@pytest.mark.parametrize("mode", losses.GROUND_POINTS)
+def test_ground_contact_loss_modes_zero_for_flat_feet_on_the_floor(mode):
+    flat = _two_feet(0.0, 0.0)
+    assert flat[..., 2].abs().max() == 0
+    assert losses.ground_contact_loss(flat, 0.05, mode).item() == pytest.approx(0.0, abs=1e-24)
+    # every mode equals `lowest` for a flat foot (both feet) at one height
+    for h in (-0.01, 0.03):
+        lifted = flat.clone()
+        lifted[..., 2] += h
+        assert losses.ground_contact_loss(lifted, 0.05, mode).item() == pytest.approx(
+            losses.ground_contact_loss(lifted, 0.05, "lowest").item(), rel=1e-12
+        )
+    with pytest.raises(ValueError, match="mode"):
+        losses.ground_contact_loss(flat, 0.05, "all")
+    if mode != "lowest":
+        with pytest.raises(ValueError, match="8 points"):
+            losses.ground_contact_loss(flat[:, :6], 0.05, mode)
+
+
+def test_ground_contact_loss_foot_flat_costs_a_foot_on_one_corner():
+    sigma = 0.05
+    flat = _two_feet(0.0, 0.3)  # left foot flat on the floor, right foot 30 cm up (swing)
+    assert losses.ground_contact_loss(flat, sigma, "foot_flat").item() == pytest.approx(
+        0.0, abs=1e-24
+    )
+    costs = []
+    for pitch in (0.05, 0.1, 0.2, 0.4):  # toe down, heel up (toe-off)
+        tipped = _two_feet(pitch, 0.3)
+        z = tipped[0, :4, 2].numpy()
+        assert z.min() == pytest.approx(0.0, abs=1e-12) and z[2:].min() > 0.005
+        # `lowest` is met by the corner; `foot_flat` asks the heel down too, rho(heel) / 2
+        assert losses.ground_contact_loss(tipped, sigma, "lowest").item() == pytest.approx(
+            0.0, abs=1e-24
+        )
+        heel = float(z[2:].min())
+        expected = 0.5 * sigma**2 * heel**2 / (heel**2 + sigma**2)
+        got = losses.ground_contact_loss(tipped, sigma, "foot_flat").item()
+        assert got == pytest.approx(expected, rel=1e-10)
+        costs.append(got)
+    assert np.all(np.diff(costs) > 0) and costs[-1] < sigma**2 / 2  # grows, saturates
+    # per_foot: the swing foot 30 cm up costs about sigma^2 / 2 and pulls little
+    pts = flat.clone().requires_grad_(True)
+    loss = losses.ground_contact_loss(pts, sigma, "per_foot")
+    assert loss.item() == pytest.approx(0.5 * sigma**2 * 0.09 / (0.09 + sigma**2), rel=1e-10)
+    (g,) = torch.autograd.grad(loss, pts)
+    h = 0.3
+    assert g[0, 4:, 2].sum().item() == pytest.approx(
+        0.5 * 2 * sigma**4 * h / (h * h + sigma**2) ** 2, rel=1e-10
+    )
+    assert 0 < g[0, 4:, 2].sum().item() < 0.01 * 2 * h  # < 1 % of a quadratic's pull
+    # foot_flat takes the better-placed foot (here the flat right one, 5 mm in the floor), and
+    # is continuous as the feet swap (the foot with the lowest point would jump)
+    low_right = _two_feet(0.2, -0.005)
+    loss = losses.ground_contact_loss(low_right, sigma, "foot_flat").item()
+    assert loss == pytest.approx(0.005**2, rel=1e-10)
+    lifts = np.linspace(0.0, 0.02, 201)
+    curve = [
+        losses.ground_contact_loss(_two_feet(0.2, h), sigma, "foot_flat").item() for h in lifts
+    ]
+    assert np.abs(np.diff(curve)).max() < 2 * sigma**2 * (lifts[1] - lifts[0]) / sigma
+
+
+@pytest.mark.parametrize("mode", ["foot_flat", "per_foot"])
+def test_ground_contact_loss_modes_gradcheck_and_nan_free(mode):
+    rng = np.random.default_rng(5)
+    pts = torch.tensor(rng.normal(scale=0.05, size=(5, 8, 3)), requires_grad=True)
+    assert torch.autograd.gradcheck(lambda p: losses.ground_contact_loss(p, 0.05, mode), (pts,))
+    # ties and exact zeros (a flat foot on the floor, both feet equal) stay finite
+    flat = torch.zeros(3, 8, 3, dtype=torch.float64, requires_grad=True)
+    loss = losses.ground_contact_loss(flat, 0.05, mode)
+    (g,) = torch.autograd.grad(loss, flat)
+    assert loss.item() == 0.0 and torch.isfinite(g).all() and g.abs().max() == 0
+    far = torch.full((2, 8, 3), 1e6, dtype=torch.float64, requires_grad=True)
+    loss = losses.ground_contact_loss(far, 0.05, mode)
+    (g,) = torch.autograd.grad(loss, far)
+    assert torch.isfinite(loss) and torch.isfinite(g).all()
+    # heights only
+    pts.grad = None
+    losses.ground_contact_loss(pts, 0.05, mode).backward()
+    assert np.all(pts.grad.numpy()[..., :2] == 0)

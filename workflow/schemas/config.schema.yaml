@@ -209,6 +209,7 @@ properties:
       progress: {type: boolean, description: tqdm progress bar on stderr}
       log_every: {type: integer, minimum: 0, description: log the loss every this many iterations (0 = never)}
       ground_sigma_m: {type: number, exclusiveMinimum: 0, description: "ground prior's Geman-McClure scale (m): a lowest foot point higher than this pulls little"}
+      ground_points: {enum: [lowest, foot_flat, per_foot], description: "ground prior's points: each frame's lowest foot point; or the lower foot's toe and heel (a standing foot flat); or each foot's lowest point (docs/kinfit.md)"}
       weights:
         type: object
         additionalProperties: false
