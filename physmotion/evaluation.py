@@ -144,12 +144,27 @@ def stage_plausibility(
     return row
 
 
+def align_horizontally(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``pred`` (T, J, 3) turned about z and shifted in x, y onto ``gt``: the least-squares
+    rigid motion of the ground plane over all frames and joints (heights kept: both frames are
+    z up with the floor at 0, so what differs is the heading and the origin on the floor)."""
+    p, g = np.asarray(pred, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    pc, gc = p[..., :2].reshape(-1, 2).mean(0), g[..., :2].reshape(-1, 2).mean(0)
+    a, b = p[..., :2].reshape(-1, 2) - pc, g[..., :2].reshape(-1, 2) - gc
+    u, _, vt = np.linalg.svd(b.T @ a)
+    rot = u @ np.diag([1.0, np.sign(np.linalg.det(u @ vt))]) @ vt  # a proper rotation
+    out = p.copy()
+    out[..., :2] = (p[..., :2] - pc) @ rot.T + gc
+    return out
+
+
 def evaluate_chunk(
     gt_path: str | os.PathLike | None,
     stage_paths: Mapping[str, str],
     options: Mapping[str, Any] | None = None,
     *,
     ground_z: float | None = None,
+    align: bool = False,
 ) -> pd.DataFrame:
     """Per evaluated frame rate (the working fps, then ``extra_fps``), one row per stage (the
     ``gt`` row first): sequence metadata, frames and fps (of that rate), every estimation
@@ -174,6 +189,10 @@ def evaluate_chunk(
             physmotion.config.EVALUATE_EXTRA_FPS).
         ground_z: the ground height; None: the ground truth's (``ground_offset_m`` of its
             ingest), or 0 without ground truth.
+        align: the stages' world frame is not the ground truth's (detections whose camera was
+            estimated from the floor, ``camera_source`` estimated): their joints are aligned
+            to the ground truth by :func:`align_horizontally`, per stage, before the
+            estimation metrics (column ``aligned``).
     """
     if gt_path is None:
         return _evaluate_without_ground_truth(stage_paths, options, ground_z or 0.0)
@@ -195,7 +214,7 @@ def evaluate_chunk(
             )
         if art.fps != gt.fps:
             raise ArtifactError(f"{path}: fps {art.fps} differs from the ground truth's {gt.fps}")
-        stages[stage] = (art, joints)
+        stages[stage] = (art, joints if not align else align_horizontally(joints, gt_joints_full))
     rows = []
     for rate, step in rates:
         gt_joints = gt_joints_full[::step]
@@ -206,11 +225,13 @@ def evaluate_chunk(
         ground_labels = pl.gt_ground_labels(gt_points, opts["contact_height_m"], ground_z)
         common = {"ground_z": ground_z, "score_cop": score_cop, "ground_labels": ground_labels}
         gt_row = {**meta, "stage": GT_STAGE, "frames": gt_joints.shape[0], "fps": rate}
+        gt_row["aligned"] = bool(align)
         gt_row.update(dict.fromkeys(METRIC_NAMES, float("nan")))
         gt_row.update(stage_plausibility(gt, labels, opts, **common, reference=True, step=step))
         rows.append(gt_row)
         for stage, (art, joints) in stages.items():
             row = {**meta, "stage": stage, "frames": gt_joints.shape[0], "fps": rate}
+            row["aligned"] = bool(align)
             row.update(estimation_metrics(joints[::step], gt_joints))
             row.update(stage_plausibility(art, labels, opts, **common, step=step))
             rows.append(row)

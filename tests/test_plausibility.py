@@ -17,7 +17,7 @@ import torch
 
 from physmotion import evaluation, kinematics, skeleton
 from physmotion import plausibility as pl
-from physmotion.io.artifacts import motion_datasets, write_artifact
+from physmotion.io.artifacts import Artifact, motion_datasets, write_artifact
 from physmotion.metrics import METRIC_NAMES
 from physmotion.rotations import quat_exp, quat_mul, quat_rotate
 
@@ -672,3 +672,28 @@ def test_the_tables_of_a_dataset_without_ground_truth_say_so(tmp_path):
     summary = evaluation.summarize(evaluation.evaluate_chunk(None, stages, {"extra_fps": []}))
     text = evaluation.estimation_markdown(summary, "video", 50.0)
     assert "No ground truth" in text and "| kinfit |" not in text
+
+
+def test_a_stage_in_another_floor_frame_is_aligned_on_the_floor_before_scoring(tmp_path):
+    """Detections whose camera was estimated from the floor: the fits live in a frame turned
+    about z and shifted on the floor; `align` undoes that (heights kept) before the metrics."""
+    gt_path, _ = _chunk(tmp_path)
+    gt = Artifact(gt_path).read("joints").astype(np.float64)
+    walk = gt.copy()
+    walk[..., 0] += np.linspace(0.0, 1.0, gt.shape[0])[:, None]  # a path, so yaw is defined
+    yaw = np.deg2rad(35.0)
+    turn = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    moved = walk @ turn.T + [2.0, -1.5, 0.0]
+    aligned = evaluation.align_horizontally(moved, walk)
+    np.testing.assert_allclose(aligned, walk, atol=1e-9)
+    lifted = moved + np.array([0.0, 0.0, 0.05])  # a floor estimated 5 cm off: that stays
+    np.testing.assert_allclose(
+        evaluation.align_horizontally(lifted, walk)[..., 2] - walk[..., 2], 0.05, atol=1e-9
+    )
+    # in the chunk's table: flagged, and a stage's horizontal offset is no root error any more
+    _, stages = _chunk(tmp_path)
+    opts = {"contact_height_m": 0.03, "extra_fps": []}
+    plain = evaluation.evaluate_chunk(gt_path, stages, opts).set_index("stage")
+    table = evaluation.evaluate_chunk(gt_path, stages, opts, align=True).set_index("stage")
+    assert table["aligned"].all() and not plain["aligned"].any()
+    assert table.loc["kinfit", "root_err_mm"] < plain.loc["kinfit", "root_err_mm"]

@@ -12,6 +12,8 @@ rule evaluate:
         # no ground truth (video, detections): plausibility metrics only
         gt=lambda wc: CHUNK_DIR.format(**wc) + "/ingest.h5" if has_ground_truth(wc.dataset) else [],
         stages=expand(CHUNK_DIR + "/{stage}.h5", stage=EVALUATED_STAGES, allow_missing=True),
+        # its camera_source: detections without R, t are scored after a floor alignment
+        keypoints=CHUNK_DIR + "/keypoints.h5",
     output:
         CHUNK_DIR + "/metrics.tsv",
     log:
