@@ -60,6 +60,16 @@ class Camera:
         return 0.5 * float(self.K[0, 0] + self.K[1, 1])
 
 
+def camera_artifact_datasets(cam: Camera) -> dict[str, tuple[np.ndarray, str]]:
+    """The ``camera/*`` datasets of an artifact (SPEC "Artifacts") for ``cam``, with units."""
+    return {
+        "camera/K": (cam.K, "px"),
+        "camera/R": (cam.R, "1"),
+        "camera/t": (cam.t, "m"),
+        "camera/image_size": (np.asarray(cam.image_size, dtype=np.int64), "px"),
+    }
+
+
 def world_to_camera(points_world: np.ndarray, cam: Camera) -> np.ndarray:
     """(..., 3) world points to camera coordinates ``R p + t`` (metres)."""
     return np.asarray(points_world, dtype=np.float64) @ cam.R.T + cam.t

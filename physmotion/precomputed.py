@@ -39,7 +39,7 @@ import h5py
 import numpy as np
 
 from physmotion import skeleton
-from physmotion.camera import Camera
+from physmotion.camera import Camera, camera_artifact_datasets
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.layouts import (
@@ -654,10 +654,7 @@ def make_precomputed_keypoints_artifact(
             "camera frame, root-relative, detections' scale: complete 3D for the IK only",
         ),
         "confidence": (out["confidence"], "1"),
-        "camera/K": (camera.K, "px"),
-        "camera/R": (camera.R, "1"),
-        "camera/t": (camera.t, "m"),
-        "camera/image_size": (np.asarray(camera.image_size, dtype=np.int64), "px"),
+        **camera_artifact_datasets(camera),
     }
     write_artifact(
         out_path,

@@ -207,7 +207,12 @@ def make_trajectory_keypoints_artifact(
     simulated backend would place (``keypoints.camera``), which also serves the renders; there
     are no 2D detections (``keypoints2d`` NaN).
     """
-    from physmotion.camera import DEFAULT_CAMERA, camera_from_config, world_to_camera
+    from physmotion.camera import (
+        DEFAULT_CAMERA,
+        camera_artifact_datasets,
+        camera_from_config,
+        world_to_camera,
+    )
     from physmotion.detections import KeypointsConfig
     from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
 
@@ -230,10 +235,7 @@ def make_trajectory_keypoints_artifact(
         "keypoints3d": (keypoints3d, "m (camera frame, root-relative)"),
         "trajectory3d": (points, "m (world frame: the TRC's points on our joints)"),
         "confidence": (confidence, "1"),
-        "camera/K": (camera.K, "px"),
-        "camera/R": (camera.R, "1"),
-        "camera/t": (camera.t, "m"),
-        "camera/image_size": (np.asarray(camera.image_size, dtype=np.int64), "px"),
+        **camera_artifact_datasets(camera),
     }
     write_artifact(
         out_path,

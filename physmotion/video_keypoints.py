@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from physmotion.calibration import CalibratedCamera, calibrated_camera, default_intrinsics
-from physmotion.camera import Camera
+from physmotion.camera import Camera, camera_artifact_datasets
 from physmotion.errors import InputError
 from physmotion.flips import detect_flips, repair_flips
 from physmotion.io.artifacts import write_artifact
@@ -236,10 +236,7 @@ def make_video_keypoints_artifact(
         "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
         "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
         "confidence": (out["confidence"], "1"),
-        "camera/K": (camera.K, "px"),
-        "camera/R": (camera.R, "1"),
-        "camera/t": (camera.t, "m"),
-        "camera/image_size": (np.asarray(camera.image_size, dtype=np.int64), "px"),
+        **camera_artifact_datasets(camera),
         "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
         "video/frames": (dets.frames, "video frame index"),
         "video/image": (dets.image, "px (distorted, detector labels)"),
