@@ -89,7 +89,10 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   min_confidence: 0.3         # keypoints below this confidence are ignored
   sigma_px: 100.0             # Geman-McClure scale of the 2D term
   ground_sigma_m: 0.02        # ground prior: a lowest foot point higher than this pulls little
-  ground_points: lowest       # ground prior on each frame's lowest foot point (lowest | foot_flat | per_foot)
+  ground_points: lowest       # ground prior on each frame's lowest foot point (lowest | foot_flat | per_foot | loaded | loaded_flat)
+  ground_gate_speed: 0.3      # loaded*: a foot is loaded where its 2D ankle/ball move slower than this (person-heights/s) ...
+  ground_gate_span_s: 0.06    #   ... measured over +-this
+  ground_gate_lower_m: 0.05   #   ... and it is within this of the base motion's lower foot (0: off)
   gmm_approximation: exact
   progress: true              # tqdm bar with the loss on stderr
   log_every: 50

@@ -158,6 +158,17 @@ it, 1 cm of error on every one of 24 keypoints costs 0.24, as much as joint acce
 about 15 m/s^2 cost the ``pacc`` prior; chosen by that reasoning, not tuned (there is one
 force-plate trial)."""
 
+GATE_SPEED = 0.3
+"""``kinfit.ground_gate_speed``: a foot is loaded (``ground_points: loaded*``) where its ankle and
+ball-of-foot 2D keypoints move slower than this many person-heights per second (0.006 of the
+image height per frame at 50 fps; the detections' jitter alone is about 0.01 per frame, hence
+the span)."""
+GATE_SPAN_S = 0.06
+"""``kinfit.ground_gate_span_s``: the gate's speed is measured over +-this (3 frames at 50 fps)."""
+GATE_LOWER_M = 0.05
+"""``kinfit.ground_gate_lower_m``: and only a foot within this of the base motion's lower foot
+(a swing foot still for a moment at its turning point in the image is not loaded); 0: off."""
+
 DEFAULT_CONFIG: dict[str, Any] = {
     "iterations": 250,
     "history_size": 100,
@@ -177,6 +188,9 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "log_every": 50,
     "ground_sigma_m": GROUND_SIGMA_M,
     "ground_points": "lowest",
+    "ground_gate_speed": GATE_SPEED,
+    "ground_gate_span_s": GATE_SPAN_S,
+    "ground_gate_lower_m": GATE_LOWER_M,
     "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS}
     | TUNED_WEIGHTS
     | {"w_world3d": WORLD_3D_WEIGHT},
@@ -235,6 +249,9 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
         "sigma_px": lambda v: float(v) > 0,
         "ground_sigma_m": lambda v: float(v) > 0,
         "ground_points": lambda v: v in GROUND_POINTS,
+        "ground_gate_speed": lambda v: float(v) > 0,
+        "ground_gate_span_s": lambda v: float(v) > 0,
+        "ground_gate_lower_m": lambda v: float(v) >= 0,
         "gmm_approximation": lambda v: v in ("exact", "max"),
         "tolerance_grad": lambda v: float(v) >= 0,
         "tolerance_change": lambda v: float(v) >= 0,
@@ -566,6 +583,7 @@ class KinfitLoss:
     beta_center: Tensor | None = None
     ground_sigma_m: float = GROUND_SIGMA_M
     ground_points: str = "lowest"
+    ground_mask: Tensor | None = None
     _weighted: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def weighted_keypoints(self, like: Tensor) -> dict[str, tuple[Tensor, Tensor]]:
@@ -642,7 +660,9 @@ class KinfitLoss:
                     out[name] = smooth[name]
         if w["w_ground"] > 0:
             points = contact_points(motion.joints, motion.global_quat, motion.bone_lengths)
-            out["ground"] = ground_contact_loss(points, self.ground_sigma_m, self.ground_points)
+            out["ground"] = ground_contact_loss(
+                points, self.ground_sigma_m, self.ground_points, self.ground_mask
+            )
         return out
 
     def __call__(self, model: KinematicModel) -> tuple[Tensor, dict[str, Tensor]]:
@@ -899,6 +919,49 @@ class FitSetup:
     info: dict[str, Any]
 
 
+def _span_speed(points: np.ndarray, k: int) -> np.ndarray:
+    """(T,) per frame the largest over the (T, n, D) points of |p(t+k) - p(t-k)| / (2k) (per
+    frame; clipped at the ends); NaN points are ignored (all NaN: NaN)."""
+    n = points.shape[0]
+    idx = np.arange(n)
+    a, b = np.clip(idx + k, 0, n - 1), np.clip(idx - k, 0, n - 1)
+    d = np.linalg.norm(points[a] - points[b], axis=-1) / np.maximum(a - b, 1)[:, None]
+    return np.where(np.isnan(d).all(axis=1), np.nan, np.nanmax(np.nan_to_num(d, nan=-1.0), 1))
+
+
+def loaded_feet(
+    det: Detections, base_joints: Tensor, fps: float, cfg: Mapping[str, Any], min_conf: float
+) -> Tensor:
+    """(T, 2) bool: the left / right foot is loaded, i.e. nearly still in the image (the gate of
+    ``ground_points: loaded``, ``loaded_flat``; docs/kinfit.md "Ground prior gated by the
+    detections").
+
+    A foot's speed is the larger of its ankle's and ball-of-foot's 2D keypoint speeds over
+    +-``ground_gate_span_s``, in person-heights per second (the median over frames of the
+    detections' vertical extent); keypoints under ``min_conf`` are unknown, and a foot with
+    neither is unloaded. Loaded: slower than ``ground_gate_speed`` and, where
+    ``ground_gate_lower_m`` > 0, within that height of the base motion's lower foot.
+    """
+    k = max(1, round(float(cfg["ground_gate_span_s"]) * fps))
+    kp = det.keypoints2d.numpy().copy()
+    kp[~(det.confidence.numpy() >= min_conf)] = np.nan
+    ys = kp[..., 1]
+    finite = np.isfinite(ys).any(axis=1)
+    if not finite.any():
+        return torch.zeros((kp.shape[0], 2), dtype=torch.bool)
+    height = float(np.median(np.nanmax(ys[finite], 1) - np.nanmin(ys[finite], 1)))
+    feet = ((7, 10), (8, 11))  # (ankle, ball of the foot) left, right
+    speeds = np.stack([_span_speed(kp[:, list(f)], k) for f in feet], 1)
+    speeds = np.nan_to_num(speeds * fps / max(height, 1e-9), nan=np.inf)
+    loaded = speeds < float(cfg["ground_gate_speed"])
+    lower = float(cfg["ground_gate_lower_m"])
+    if lower > 0:
+        j = base_joints.detach().numpy()
+        z = np.stack([j[:, list(f), 2].min(1) for f in feet], 1)
+        loaded &= z <= z.min(1, keepdims=True) + lower
+    return torch.as_tensor(loaded)
+
+
 def prepare_fit(
     init: InitialMotion,
     det: Detections,
@@ -954,7 +1017,16 @@ def prepare_fit(
         beta0.clone() if cfg["beta_prior_center"] == "detections" else None,
         ground_sigma_m=float(cfg["ground_sigma_m"]),
         ground_points=str(cfg["ground_points"]),
+        ground_mask=loaded_feet(det, j0, fps, cfg, min_conf)
+        if str(cfg["ground_points"]).startswith("loaded")
+        else None,
     )
+    if loss.ground_mask is not None:
+        log.info(
+            "%s: ground prior gate: loaded fraction left %.2f, right %.2f",
+            desc,
+            *loss.ground_mask.double().mean(0).tolist(),
+        )
     log.info(
         "%s: %d frames, %d knots, %d parameters; initial body: mean bone %.4f m (IK %.4f m, "
         "size ratio %.4f), s0 %.4f; counted keypoints 2D %d, 3D %d",

@@ -392,7 +392,7 @@ GROUND_SIGMA_M = 0.02
 """Default scale (m) above which a lifted lowest foot point stops pulling (flight phases)."""
 
 
-GROUND_POINTS: tuple[str, ...] = ("lowest", "foot_flat", "per_foot")
+GROUND_POINTS: tuple[str, ...] = ("lowest", "foot_flat", "per_foot", "loaded", "loaded_flat")
 """Which foot points the ground prior puts on the floor (``kinfit.ground_points``; see
 :func:`ground_contact_loss`)."""
 
@@ -405,7 +405,10 @@ def _ground_rho(h: Tensor, sigma_m: float) -> Tensor:
 
 
 def ground_contact_loss(
-    points: Tensor, sigma_m: float = GROUND_SIGMA_M, mode: str = "lowest"
+    points: Tensor,
+    sigma_m: float = GROUND_SIGMA_M,
+    mode: str = "lowest",
+    loaded: Tensor | None = None,
 ) -> Tensor:
     """Robust squared height of foot points on the floor, mean over frames (m^2).
 
@@ -423,6 +426,11 @@ def ground_contact_loss(
       end saturate past ``sigma``, and a swing foot costs nothing.
     * ``per_foot``: each foot's lowest point, mean over the two feet (a swing foot well above
       ``sigma`` costs about ``sigma^2`` and pulls little).
+    * ``loaded`` / ``loaded_flat``: only the feet that ``loaded`` (T, 2) bool, a constant mask
+      from the detections (``kinfit.loaded_feet``), calls loaded: per frame the best-placed
+      loaded foot's cost (its lowest point; or, ``_flat``, the mean of its toe pair's and heel
+      pair's); a frame with no loaded foot costs 0 (the sum is still divided by all frames, so
+      with every foot loaded these equal ``per_foot``'s best foot / ``foot_flat``).
 
     The last two need ``P = 8`` in ``contacts.CONTACT_NAMES`` order: the left foot's 4 points,
     then the right's, each ``toe_a, toe_b, heel_a, heel_b``. Each is per-frame mean of ``rho``
@@ -445,6 +453,16 @@ def ground_contact_loss(
     feet = z.reshape(*z.shape[:-1], 2, 4)
     toe = feet[..., :2].amin(dim=-1)  # (T, 2): per foot
     heel = feet[..., 2:].amin(dim=-1)
+    if mode in ("loaded", "loaded_flat"):
+        if loaded is None or tuple(loaded.shape) != tuple(toe.shape):
+            raise ValueError(f"ground_contact_loss: mode {mode!r} needs a (T, 2) loaded mask")
+        if mode == "loaded":
+            cost = _ground_rho(torch.minimum(toe, heel), sigma_m)
+        else:
+            cost = 0.5 * (_ground_rho(toe, sigma_m) + _ground_rho(heel, sigma_m))
+        best = torch.where(loaded, cost, torch.full_like(cost, float("inf"))).amin(dim=-1)
+        best = torch.where(loaded.any(dim=-1), best, torch.zeros_like(best))
+        return best.sum() / z.shape[0]
     if mode == "per_foot":
         return _ground_rho(torch.minimum(toe, heel), sigma_m).mean()
     # each foot's flatness cost; the frame's is the smaller (the best-placed foot): continuous,

@@ -64,6 +64,7 @@ from physmotion.kinfit import (
     check_fit_inputs,
     fitted_motion_datasets,
     initial_body_beta,
+    loaded_feet,
     loss_datasets,
     motion_arrays,
     prepare_fit,
@@ -471,6 +472,9 @@ def prepare_physics(
             else None,
             ground_sigma_m=float(kin_cfg["ground_sigma_m"]),
             ground_points=str(kin_cfg["ground_points"]),
+            ground_mask=loaded_feet(det, kin_model().joints.detach(), fps, kin_cfg, min_conf)
+            if str(kin_cfg["ground_points"]).startswith("loaded")
+            else None,
         )
         info = {"scale_init": float(scale0), "beta_init": beta0.numpy().tolist()}
     with torch.no_grad():

@@ -526,3 +526,38 @@ def test_the_loss_computes_the_keypoint_weights_once_and_matches_the_raw_losses(
         motion = model()
         plain = other.terms(motion, model.scale, model.beta)["2d"]
     assert float(plain) < float(terms["2d"].detach())
+
+
+def test_the_ground_gate_marks_still_feet_loaded():
+    """A foot whose 2D ankle and ball keypoints stand still is loaded; a moving one is not;
+    with the lower-foot rule a still foot held high is not either."""
+    t, fps = 40, 50.0
+    k2 = np.zeros((t, 24, 2))
+    k2[:, :, 1] = np.linspace(0.0, 400.0, 24)  # the person 400 px high in the image
+    k2[:, [8, 11], 0] = np.arange(t)[:, None] * 8.0  # right foot: 8 px/frame = 1 height/s
+    conf = np.ones((t, 24))
+    eye = np.eye(3)
+    det = kf.Detections.from_arrays(
+        keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=conf, K=eye, R=eye,
+        t=np.zeros(3),
+    )  # fmt: skip
+    cfg = {"ground_gate_speed": 0.3, "ground_gate_span_s": 0.06, "ground_gate_lower_m": 0.0}
+    joints = torch.zeros(t, 24, 3, dtype=torch.float64)
+    loaded = kf.loaded_feet(det, joints, fps, cfg, 0.3).numpy()
+    assert loaded[:, 0].all() and not loaded[:, 1].any()
+    conf[:, [7, 10]] = 0.0  # the left foot's keypoints unknown: not loaded
+    det_low = kf.Detections.from_arrays(
+        keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=conf, K=eye, R=eye,
+        t=np.zeros(3),
+    )  # fmt: skip
+    assert not kf.loaded_feet(det_low, joints, fps, cfg, 0.3).numpy().any()
+    k2[:, [8, 11], 0] = 0.0  # both feet still now; the right foot 20 cm up in the base motion
+    det_still = kf.Detections.from_arrays(
+        keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=np.ones((t, 24)), K=eye,
+        R=eye, t=np.zeros(3),
+    )  # fmt: skip
+    joints[:, [8, 11], 2] = 0.2
+    both = kf.loaded_feet(det_still, joints, fps, cfg, 0.3).numpy()
+    assert both.all()
+    lower = kf.loaded_feet(det_still, joints, fps, {**cfg, "ground_gate_lower_m": 0.05}, 0.3)
+    assert lower.numpy()[:, 0].all() and not lower.numpy()[:, 1].any()

@@ -727,19 +727,25 @@ def _two_feet(left_pitch: float, right_lift: float, left_drop: float = 0.0) -> t
 def test_ground_contact_loss_modes_zero_for_flat_feet_on_the_floor(mode):
     flat = _two_feet(0.0, 0.0)
     assert flat[..., 2].abs().max() == 0
-    assert losses.ground_contact_loss(flat, 0.05, mode).item() == pytest.approx(0.0, abs=1e-24)
-    # every mode equals `lowest` for a flat foot (both feet) at one height
+    mask = torch.ones(1, 2, dtype=torch.bool) if mode.startswith("loaded") else None
+    assert losses.ground_contact_loss(flat, 0.05, mode, mask).item() == pytest.approx(
+        0.0, abs=1e-24
+    )
+    # every mode equals `lowest` for a flat foot (both feet, both loaded) at one height
     for h in (-0.01, 0.03):
         lifted = flat.clone()
         lifted[..., 2] += h
-        assert losses.ground_contact_loss(lifted, 0.05, mode).item() == pytest.approx(
+        assert losses.ground_contact_loss(lifted, 0.05, mode, mask).item() == pytest.approx(
             losses.ground_contact_loss(lifted, 0.05, "lowest").item(), rel=1e-12
         )
+    if mode.startswith("loaded"):
+        with pytest.raises(ValueError, match="loaded mask"):
+            losses.ground_contact_loss(flat, 0.05, mode)
     with pytest.raises(ValueError, match="mode"):
         losses.ground_contact_loss(flat, 0.05, "all")
     if mode != "lowest":
         with pytest.raises(ValueError, match="8 points"):
-            losses.ground_contact_loss(flat[:, :6], 0.05, mode)
+            losses.ground_contact_loss(flat[:, :6], 0.05, mode, mask)
 
 
 def test_ground_contact_loss_foot_flat_costs_a_foot_on_one_corner():
@@ -803,3 +809,25 @@ def test_ground_contact_loss_modes_gradcheck_and_nan_free(mode):
     pts.grad = None
     losses.ground_contact_loss(pts, 0.05, mode).backward()
     assert np.all(pts.grad.numpy()[..., :2] == 0)
+
+
+def test_ground_contact_loss_loaded_counts_only_loaded_feet():
+    sigma = 0.05
+    # left foot 4 cm up, right foot 30 cm up: only what the mask calls loaded costs anything
+    pts = _two_feet(0.0, 0.3, left_drop=-0.04)
+    rho = sigma**2 * 0.04**2 / (0.04**2 + sigma**2)  # the left foot's cost, by hand
+    both = torch.tensor([[True, True]])
+    left = torch.tensor([[True, False]])
+    right = torch.tensor([[False, True]])
+    none = torch.tensor([[False, False]])
+    for mode in ("loaded", "loaded_flat"):
+        assert losses.ground_contact_loss(pts, sigma, mode, left).item() == pytest.approx(rho)
+        # the best-placed loaded foot: the left one, whatever the right (30 cm up) costs
+        assert losses.ground_contact_loss(pts, sigma, mode, both).item() == pytest.approx(rho)
+        r = sigma**2 * 0.3**2 / (0.3**2 + sigma**2)
+        assert losses.ground_contact_loss(pts, sigma, mode, right).item() == pytest.approx(r)
+        assert losses.ground_contact_loss(pts, sigma, mode, none).item() == 0.0
+    # two frames, one unloaded: the loaded frame's cost over both frames
+    two = torch.cat([pts, pts])
+    mask = torch.tensor([[True, False], [False, False]])
+    assert losses.ground_contact_loss(two, sigma, "loaded", mask).item() == pytest.approx(rho / 2)

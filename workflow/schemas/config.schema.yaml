@@ -209,7 +209,10 @@ properties:
       progress: {type: boolean, description: tqdm progress bar on stderr}
       log_every: {type: integer, minimum: 0, description: log the loss every this many iterations (0 = never)}
       ground_sigma_m: {type: number, exclusiveMinimum: 0, description: "ground prior's Geman-McClure scale (m): a lowest foot point higher than this pulls little"}
-      ground_points: {enum: [lowest, foot_flat, per_foot], description: "ground prior's points: each frame's lowest foot point; or the lower foot's toe and heel (a standing foot flat); or each foot's lowest point (docs/kinfit.md)"}
+      ground_points: {enum: [lowest, foot_flat, per_foot, loaded, loaded_flat], description: "ground prior's points: each frame's lowest foot point; or the lower foot's toe and heel (a standing foot flat); or each foot's lowest point; loaded / loaded_flat: only feet the 2D detections show still (loaded), the best-placed one's lowest point / toe and heel (docs/kinfit.md)"}
+      ground_gate_speed: {type: number, exclusiveMinimum: 0, description: "ground_points loaded*: a foot is loaded where its ankle and ball-of-foot 2D keypoints move slower than this (person-heights per second)"}
+      ground_gate_span_s: {type: number, exclusiveMinimum: 0, description: "ground_points loaded*: the speed is measured over +- this (s)"}
+      ground_gate_lower_m: {type: number, minimum: 0, description: "ground_points loaded*: and only a foot within this of the base motion's lower foot (m; 0: off)"}
       weights:
         type: object
         additionalProperties: false
