@@ -47,6 +47,7 @@ from physmotion.plots import (
     FEET,
     STAGE_COLORS,
     chunk_title,
+    contact_forces_and_weight,
     foot_vertical_forces,
     label_runs,
     new_figure,
@@ -414,16 +415,7 @@ class ChunkGRF:
 
 
 def _physics_estimate(art: Artifact, frames: int) -> tuple[np.ndarray, np.ndarray, float]:
-    forces = art.read("contact/forces")
-    if forces.shape != (frames, pl.NUM_CONTACTS, 3):
-        raise ArtifactError(
-            f"{art.path}: contact/forces {forces.shape}, expected ({frames}, {pl.NUM_CONTACTS}, 3)"
-        )
-    if "body_mass_kg" in art.attrs:
-        mass = float(art.attrs["body_mass_kg"])
-    else:
-        mass = float(pl.body_of(art.read("bone_lengths")).total_mass)
-    gravity = float(art.attrs.get("gravity_mps2", GRAVITY))
+    forces, mass, gravity = contact_forces_and_weight(art, frames)
     est = foot_vertical_forces(forces) / (mass * gravity)
     return est, physics_stance(art.read("contact/c")), mass
 

@@ -434,6 +434,21 @@ def _losses(art: Artifact) -> dict[str, np.ndarray]:
     return {n.split("/", 1)[1]: art.read(n) for n in art.names() if n.startswith("loss/")}
 
 
+def contact_forces_and_weight(art: Artifact, frames: int) -> tuple[np.ndarray, float, float]:
+    """A physics fit's ``contact/forces`` (checked against ``frames``), its body mass (the
+    ``body_mass_kg`` attribute, else the mass model of its bones) and gravity."""
+    forces = art.read("contact/forces")
+    if forces.shape != (frames, pl.NUM_CONTACTS, 3):
+        raise ArtifactError(
+            f"{art.path}: contact/forces {forces.shape}, expected ({frames}, {pl.NUM_CONTACTS}, 3)"
+        )
+    if "body_mass_kg" in art.attrs:
+        mass = float(art.attrs["body_mass_kg"])
+    else:
+        mass = float(pl.body_of(art.read("bone_lengths")).total_mass)
+    return forces, mass, float(art.attrs.get("gravity_mps2", pl.GRAVITY))
+
+
 def chunk_title(art: Artifact) -> str:
     """``dataset/subject/sequence/chunk (action, split)`` from an artifact's metadata."""
     a = art.attrs
@@ -495,17 +510,7 @@ def chunk_figures(
         if has_gt
         else None
     )
-    phys = arts["physfit"]
-    forces = phys.read("contact/forces")
-    if forces.shape != (frames, pl.NUM_CONTACTS, 3):
-        raise ArtifactError(
-            f"{phys.path}: contact/forces {forces.shape}, expected ({frames}, {pl.NUM_CONTACTS}, 3)"
-        )
-    if "body_mass_kg" in phys.attrs:
-        mass = float(phys.attrs["body_mass_kg"])
-    else:
-        mass = float(pl.body_of(phys.read("bone_lengths")).total_mass)
-    gravity = float(phys.attrs.get("gravity_mps2", pl.GRAVITY))
+    forces, mass, gravity = contact_forces_and_weight(arts["physfit"], frames)
     losses = {s: _losses(arts[s]) for s in ("kinfit", "physfit")}
     title = chunk_title(ref)
     if has_gt:
