@@ -36,6 +36,9 @@ datasets:
 ingest:
   source_lowpass_hz: 12.0     # anti-alias low-pass before downsampling (only when the source rate is higher)
   stance_speed_mps: 0.2       # ground placement: a foot is in stance below this speed ...
+  level_floor: true           # BVH: turn each sequence so that the plane under its stance feet is level ...
+  level_min_span_m: 1.0       #   ... along directions in which the feet spread at least this far ...
+  level_max_tilt_deg: 5.0     #   ... unless steeper (a ramp, stairs): then left as it is
   ball_foot_offset:           # toeless sources: ball of the foot placed along the foot's forward axis
     forward_m: 0.13
     down_m: 0.05
@@ -88,8 +91,8 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   beta_prior_center: detections   # shape prior centred on that body (detections | mean)
   min_confidence: 0.3         # keypoints below this confidence are ignored
   sigma_px: 100.0             # Geman-McClure scale of the 2D term
-  ground_sigma_m: 0.02        # ground prior: a lowest foot point higher than this pulls little
-  ground_points: lowest       # ground prior on each frame's lowest foot point (lowest | foot_flat | per_foot | loaded | loaded_flat)
+  ground_sigma_m: 0.05        # ground prior: a foot point higher than this pulls little
+  ground_points: loaded_flat  # ground prior on the still (loaded) foot's toe and heel (loaded_flat | loaded | lowest | foot_flat | per_foot)
   ground_gate_speed: 0.3      # loaded*: a foot is loaded where its 2D ankle/ball move slower than this (person-heights/s) ...
   ground_gate_span_s: 0.06    #   ... measured over +-this
   ground_gate_lower_m: 0.05   #   ... and it is within this of the base motion's lower foot (0: off)
@@ -105,7 +108,7 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
     w_gmm: 2.5e-3
     w_pacc: 1.0e-3            # Table 6: 0.15 (with SI accelerations it dominates and shrinks the body)
     w_thetaacc: 1.0e-4
-    w_ground: 0.0             # ground prior, not in the paper (off: docs/kinfit.md "Ground prior"; 1000 with it)
+    w_ground: 1000.0          # ground prior, not in the paper (docs/kinfit.md "Ground prior gated by the detections"; 0: off)
 
 ablations: [physfit_no_dynamics]   # extra fits reported beside physfit: physfit_no_dynamics = physfit with w_dynamics 0
 
@@ -132,7 +135,7 @@ physfit:                      # physics fit (docs/physfit.md): + inverse dynamic
   weights:                    # SI units, per kg, means over frames; tuned on train (docs/physfit.md)
     w_dynamics: 0.5           # Table 6: 50
     w_e: 200.0
-    w_edot: 5.0               # Table 6: 50
+    w_edot: 1.0               # Table 6: 50
     w_pen: 1000.0             # Table 6: 100
     w_mu: 1.0
     w_cap: 0.1                # not in Table 6

@@ -31,6 +31,7 @@ keypoints:
 # so the 3D term weighs 400x its motion-capture default. Without both, the fit leans the body
 # towards the camera (the monocular depth ambiguity): pelvis 0.4-0.8 m off on these clips.
 kinfit:
+  ground_points: lowest       # each frame's lowest foot point (the setting the video figures were measured with)
   ground_sigma_m: 0.2
   weights:
     w_3d: 200.0

@@ -11,6 +11,17 @@ feet in stance, and the ground is the median of the candidates over the sequence
 dataset's ``ground_offset_m`` is then added to every height (the ground ends up at
 ``z = ground_offset_m``; 0 by default). A sequence with no stance frame at all falls back to the
 lowest contact point over the whole sequence.
+
+Floor levelling (BVH sources; ``ingest.level_floor``): some motion-capture takes have a floor
+that is not level in the file's frame (CMU 07_01: the stance feet 6 cm lower at the far end of
+a 3.2 m walk). Our ground is the plane z = 0, so before the ground is placed the sequence is
+turned about a horizontal axis through the stance candidates' mean until the plane through
+them is level (:func:`floor_normal`, :func:`level_floor`). Only tilts the candidates can
+measure are removed: along each horizontal direction in which they spread at least
+``level_min_span_m``, and only up to ``level_max_tilt_deg`` (a steeper fit is a ramp or
+stairs: left as it is). The attributes ``floor_tilt_deg`` and ``floor_levelled`` record what
+was measured and done. Human3.6M (its calibrated cameras see the floor in the file's frame)
+and TRC sources (a calibrated lab floor, force plates in that frame) are not levelled.
 """
 
 from __future__ import annotations
@@ -31,9 +42,12 @@ from physmotion.io.bvh import frame_rate, read_bvh, read_bvh_header
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.resample import resample_motion, resample_signal, resampled_frame_count
 from physmotion.retarget import RetargetOptions, RetargetResult, retarget
+from physmotion.rotations import quat_mul, quat_to_matrix
 
 DEFAULT_LOWPASS_HZ = 12.0
 DEFAULT_STANCE_SPEED_MPS = 0.2
+DEFAULT_LEVEL_MIN_SPAN_M = 1.0
+DEFAULT_LEVEL_MAX_TILT_DEG = 5.0
 
 
 def _source_frames(n_frames: int, skeleton_options: Mapping[str, Any], path: Any) -> int:
@@ -62,14 +76,16 @@ def sequence_frame_count(
     return resampled_frame_count(n, frame_rate(frame_time), fps)
 
 
-def place_ground(
+def stance_candidates(
     joints: np.ndarray,
     global_quat: np.ndarray,
     bone_lengths: np.ndarray,
     fps: float,
     stance_speed_mps: float = DEFAULT_STANCE_SPEED_MPS,
-) -> tuple[float, float]:
-    """Height of the ground under the foot boxes, and the fraction of frames with a stance foot.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame the ground candidate (module docstring): (T, 3) the lowest contact point of the
+    feet in stance (NaN in a frame without a stance foot), and (T, 3) the lowest contact point
+    of the frame (the fallback of a sequence without stance).
 
     Args:
         joints: (T, 24, 3) world joint positions; global_quat: (T, 24, 4); bone_lengths: (23,).
@@ -86,15 +102,118 @@ def place_ground(
         speed = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * fps  # (T, 2, 4)
     else:
         speed = np.zeros(feet.shape[:-1])
-    idx = lowest[..., None]
-    low_z = np.take_along_axis(feet[..., 2], idx, axis=-1)[..., 0]  # (T, 2)
-    low_speed = np.take_along_axis(speed, idx, axis=-1)[..., 0]
+    low = np.take_along_axis(feet, lowest[..., None, None], axis=2)[:, :, 0]  # (T, 2, 3)
+    low_speed = np.take_along_axis(speed, lowest[..., None], axis=-1)[..., 0]  # (T, 2)
     stance = low_speed < stance_speed_mps
-    candidate = np.where(stance, low_z, np.inf).min(axis=-1)  # (T,)
-    has_stance = np.isfinite(candidate)
+    z = np.where(stance, low[..., 2], np.inf)
+    foot = np.argmin(z, axis=-1)  # (T,) the lower stance foot
+    candidate = low[np.arange(t), foot]
+    candidate[~np.isfinite(z.min(axis=-1))] = np.nan
+    frame_lowest = low[np.arange(t), np.argmin(low[..., 2], axis=-1)]
+    return candidate, frame_lowest
+
+
+def place_ground(
+    joints: np.ndarray,
+    global_quat: np.ndarray,
+    bone_lengths: np.ndarray,
+    fps: float,
+    stance_speed_mps: float = DEFAULT_STANCE_SPEED_MPS,
+) -> tuple[float, float]:
+    """Height of the ground under the foot boxes, and the fraction of frames with a stance foot.
+
+    Args:
+        joints: (T, 24, 3) world joint positions; global_quat: (T, 24, 4); bone_lengths: (23,).
+    """
+    candidate, frame_lowest = stance_candidates(
+        joints, global_quat, bone_lengths, fps, stance_speed_mps
+    )
+    has_stance = np.isfinite(candidate[:, 2])
     if not has_stance.any():
-        return float(low_z.min()), 0.0
-    return float(np.median(candidate[has_stance])), float(has_stance.mean())
+        return float(frame_lowest[:, 2].min()), 0.0
+    return float(np.median(candidate[has_stance, 2])), float(has_stance.mean())
+
+
+def floor_normal(
+    points: np.ndarray, min_span_m: float = DEFAULT_LEVEL_MIN_SPAN_M
+) -> tuple[np.ndarray, int]:
+    """The up normal of the floor under ground points (N, 3), and in how many horizontal
+    directions (0-2) they constrain its tilt.
+
+    The points' horizontal principal directions whose extent (5th to 95th percentile) is at
+    least ``min_span_m`` get a slope each: ``z = c + sum_k a_k u_k . (xy - mean)`` by least
+    squares, refitted once without the points more than 3 robust standard deviations (1.4826
+    MAD, at least 5 mm) off the first fit (a foot box's corner dipping in push-off). A walk in a
+    straight line constrains the tilt along it only; a person standing still none (normal
+    ``(0, 0, 1)``).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    up = np.array([0.0, 0.0, 1.0])
+    if len(p) < 3:
+        return up, 0
+    xy = p[:, :2] - p[:, :2].mean(axis=0)
+    _, _, axes = np.linalg.svd(xy, full_matrices=False)  # rows: principal directions
+    coords = xy @ axes.T  # (N, 2)
+    extent = np.percentile(coords, 95, axis=0) - np.percentile(coords, 5, axis=0)
+    used = [k for k in range(2) if extent[k] >= min_span_m]
+    if not used:
+        return up, 0
+    design = np.column_stack([np.ones(len(p)), coords[:, used]])
+    keep = np.ones(len(p), dtype=bool)
+    for _ in range(2):
+        coef = np.linalg.lstsq(design[keep], p[keep, 2], rcond=None)[0]
+        residual = p[:, 2] - design @ coef
+        mad = np.median(np.abs(residual[keep] - np.median(residual[keep])))
+        keep = np.abs(residual) <= max(3.0 * 1.4826 * mad, 0.005)
+    gradient = axes[used].T @ coef[1:]  # dz/dx, dz/dy
+    normal = np.array([-gradient[0], -gradient[1], 1.0])
+    return normal / np.linalg.norm(normal), len(used)
+
+
+def _rotation_onto_up(normal: np.ndarray) -> np.ndarray:
+    """(4,) the smallest rotation (w, x, y, z) that turns ``normal`` onto +z."""
+    axis = np.cross(normal, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(axis), float(normal[2])
+    if s < 1e-15:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    half = 0.5 * np.arctan2(s, c)
+    return np.concatenate([[np.cos(half)], np.sin(half) * axis / s])
+
+
+def level_floor(
+    motion: dict[str, np.ndarray],
+    fps: float,
+    stance_speed_mps: float,
+    min_span_m: float = DEFAULT_LEVEL_MIN_SPAN_M,
+    max_tilt_deg: float = DEFAULT_LEVEL_MAX_TILT_DEG,
+) -> dict[str, Any]:
+    """Turn ``motion`` (``root_pos``, ``root_quat``, ``local_quat``, ``bone_lengths``,
+    ``source_joints``; ``joints`` and ``global_quat`` are recomputed) in place so that the plane
+    through its stance candidates is level (module docstring). Returns what was done:
+    ``floor_tilt_deg`` (the tilt measured), ``floor_levelled`` (whether it was removed),
+    ``floor_tilt_directions``."""
+    candidate, _ = stance_candidates(
+        motion["joints"], motion["global_quat"], motion["bone_lengths"], fps, stance_speed_mps
+    )
+    normal, directions = floor_normal(candidate, min_span_m)
+    tilt = float(np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0))))
+    done = {"floor_tilt_deg": tilt, "floor_levelled": False, "floor_tilt_directions": directions}
+    if directions == 0 or tilt == 0.0 or tilt > max_tilt_deg:
+        return done
+    q = torch.as_tensor(_rotation_onto_up(normal))
+    pivot = np.nanmean(candidate, axis=0)
+    turn = quat_to_matrix(q).numpy()
+    for name in ("root_pos", "source_joints"):
+        motion[name] = (motion[name] - pivot) @ turn.T + pivot
+    motion["root_quat"] = quat_mul(
+        q.expand(motion["root_quat"].shape), torch.as_tensor(motion["root_quat"])
+    ).numpy()
+    motion["joints"], motion["global_quat"] = forward_kinematics_np(
+        motion["root_pos"], motion["root_quat"], motion["local_quat"], motion["bone_lengths"]
+    )
+    done["floor_levelled"] = True
+    return done
 
 
 def retarget_source(
@@ -142,7 +261,7 @@ def ingest_sequence(
     ``retarget_error`` (24,) mean FK-vs-source distance per joint at the source rate; and
     metadata: ``fps``, ``source_fps``, ``source_frames``, ``sequence_frames``,
     ``source_skeleton``, ``joint_map``, ``retarget_error_mm``, ``retarget_worst_joint``,
-    ``ground_shift_m``, ``stance_fraction``.
+    ``ground_shift_m``, ``stance_fraction``, ``floor_tilt_deg``, ``floor_levelled``.
     """
     ingest_config = ingest_config or {}
     ret, map_name, source_info = retarget_source(path, skeleton_options, ingest_config)
@@ -155,6 +274,32 @@ def ingest_sequence(
     joints, global_quat = forward_kinematics_np(root_pos, root_quat, local_quat, ret.bone_lengths)
 
     stance_speed = float(ingest_config.get("stance_speed_mps", DEFAULT_STANCE_SPEED_MPS))
+    floor: dict[str, Any] = {"floor_tilt_deg": 0.0, "floor_levelled": False}
+    if str(skeleton_options.get("format", "bvh")) == "bvh" and ingest_config.get(
+        "level_floor", True
+    ):
+        motion = {
+            "joints": joints,
+            "global_quat": global_quat,
+            "root_pos": root_pos,
+            "root_quat": root_quat,
+            "local_quat": local_quat,
+            "bone_lengths": ret.bone_lengths,
+            "source_joints": source_joints,
+        }
+        floor = level_floor(
+            motion,
+            fps,
+            stance_speed,
+            float(ingest_config.get("level_min_span_m", DEFAULT_LEVEL_MIN_SPAN_M)),
+            float(ingest_config.get("level_max_tilt_deg", DEFAULT_LEVEL_MAX_TILT_DEG)),
+        )
+        joints, global_quat = motion["joints"], motion["global_quat"]
+        root_pos, root_quat, source_joints = (
+            motion["root_pos"],
+            motion["root_quat"],
+            motion["source_joints"],
+        )
     ground, stance_fraction = place_ground(joints, global_quat, ret.bone_lengths, fps, stance_speed)
     shift = float(ground_offset_m) - ground
     for arr in (joints, root_pos, source_joints):
@@ -179,6 +324,8 @@ def ingest_sequence(
         "retarget_worst_joint": ret.worst_joint,
         "ground_shift_m": shift,
         "stance_fraction": stance_fraction,
+        "floor_tilt_deg": float(floor["floor_tilt_deg"]),
+        "floor_levelled": bool(floor["floor_levelled"]),
         "trc": source_info,
     }
 
@@ -305,6 +452,8 @@ def write_ingest_chunk(
             "retarget_worst_joint": seq["retarget_worst_joint"],
             "ground_shift_m": float(seq["ground_shift_m"]),
             "stance_fraction": float(seq["stance_fraction"]),
+            "floor_tilt_deg": float(seq["floor_tilt_deg"]),
+            "floor_levelled": bool(seq["floor_levelled"]),
         }
     )
     config = {

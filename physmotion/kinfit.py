@@ -141,15 +141,21 @@ TERMS: tuple[str, ...] = (
 
 KINFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in TERMS)
 
-TUNED_WEIGHTS: dict[str, float] = {"w_beta": 0.5, "w_pacc": 1e-3, "w_ground": 0.0}
+TUNED_WEIGHTS: dict[str, float] = {"w_beta": 0.5, "w_pacc": 1e-3, "w_ground": 1000.0}
 """Where the kinematic fit's weights differ from Table 6 (``losses.DEFAULT_WEIGHTS``), tuned
 on the ``train`` chunks of the default run (docs/kinfit.md): ``w_pacc`` 0.15 -> 1e-3 (with SI
 accelerations the paper's value dominates the data terms and shrinks the body), ``w_beta``
 5e-3 -> 0.5 (the shape prior is centred on the detected body and holds the size against the
-3D term's shrinkage). ``w_ground``, a ground prior not in the paper (the lowest foot point
-of each frame on the floor, ``losses.ground_contact_loss``), is off: with 1000 the kinematic
-fit's root error beats smooth's on 12 of 13 chunks instead of 11, but the physics fit then
-improves on it on fewer chunks (docs/kinfit.md "Ground prior")."""
+3D term's shrinkage). ``w_ground`` 1000, a ground prior not in the paper
+(``losses.ground_contact_loss`` with ``GROUND_POINTS_DEFAULT``): monocular depth is ambiguous
+up to the body's size, and without it the fit's root drifts off on 2 of 13 chunks (root error
+worse than smooth's; docs/kinfit.md "Ground prior gated by the detections")."""
+
+GROUND_POINTS_DEFAULT = "loaded_flat"
+"""``kinfit.ground_points``: the ground prior only on feet the 2D detections show still
+(:func:`loaded_feet`), the best-placed one's toe and heel on the floor. The ungated
+``lowest`` (each frame's lowest foot point) made the fit tip a foot onto a corner and failed
+val chunks; ``foot_flat`` failed the running chunk (docs/kinfit.md)."""
 
 WORLD_3D_WEIGHT = 100.0
 """``w_world3d``, the world-frame 3D term of 3D detections without a camera (backend
@@ -187,7 +193,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "progress": True,
     "log_every": 50,
     "ground_sigma_m": GROUND_SIGMA_M,
-    "ground_points": "lowest",
+    "ground_points": GROUND_POINTS_DEFAULT,
     "ground_gate_speed": GATE_SPEED,
     "ground_gate_span_s": GATE_SPAN_S,
     "ground_gate_lower_m": GATE_LOWER_M,

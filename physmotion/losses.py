@@ -388,8 +388,10 @@ def beta_prior(beta: Tensor, prior_std: ArrayLike | None = None) -> Tensor:
 # Ground prior (not in the paper's kinematic loss; docs/kinfit.md "Ground prior")
 # ---------------------------------------------------------------------------------------------
 
-GROUND_SIGMA_M = 0.02
-"""Default scale (m) above which a lifted lowest foot point stops pulling (flight phases)."""
+GROUND_SIGMA_M = 0.05
+"""Default scale (m) above which a lifted foot point stops pulling (flight phases); the
+kinematic fit's ``kinfit.ground_sigma_m``, tuned on the ``train`` chunks with
+``ground_points: loaded_flat`` (docs/kinfit.md "Ground prior gated by the detections")."""
 
 
 GROUND_POINTS: tuple[str, ...] = ("lowest", "foot_flat", "per_foot", "loaded", "loaded_flat")

@@ -90,14 +90,16 @@ PHYSFIT_WEIGHT_KEYS: tuple[str, ...] = tuple(f"w_{t}" for t in pl.PHYSICS_TERMS)
 DEFAULT_PHYSICS_WEIGHTS: dict[str, float] = {
     "w_dynamics": 0.5,
     "w_e": 200.0,
-    "w_edot": 5.0,
+    "w_edot": 1.0,
     "w_pen": 1000.0,
     "w_mu": 1.0,
     "w_cap": 0.1,
 }
 """The physics weights tuned on the default run's ``train`` chunks (docs/physfit.md): with
 SI units per kg, Table 6's ``w_dynamics`` (50) and ``w_edot`` (50) bend the motion to fit the
-forces; ``w_pen`` x 10 keeps the mean penetration under 5 mm."""
+forces (``w_edot`` 5 -> 1 once the kinematic fit has the gated ground prior: a loaded foot box
+held still while the real foot rolls pulled the root along the walk); ``w_pen`` x 10 keeps the
+mean penetration under 5 mm."""
 
 DEFAULT_KINEMATIC_WEIGHTS: dict[str, float] = {"w_ground": 0.0}
 """The physics fit's overrides of ``kinfit.weights``: the ground prior is off (the contact and

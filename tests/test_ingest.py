@@ -12,7 +12,14 @@ from conftest import bundled_skeleton_options, default_config
 
 from physmotion import contacts, skeleton
 from physmotion.errors import InputError
-from physmotion.ingest import ingest_sequence, sequence_frame_count, write_ingest_chunk
+from physmotion.ingest import (
+    floor_normal,
+    ingest_sequence,
+    level_floor,
+    sequence_frame_count,
+    stance_candidates,
+    write_ingest_chunk,
+)
 from physmotion.io.artifacts import Artifact
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.retarget import JOINT_MAPS
@@ -155,6 +162,90 @@ def test_ground_offset_lifts_everything(tmp_path):
     b = ingest_sequence(FILES["daz"], SKELETONS["daz"], INGEST, 50.0, 0.05)
     np.testing.assert_allclose(b["joints"][..., 2] - a["joints"][..., 2], 0.05, atol=1e-12)
     np.testing.assert_allclose(b["joints"][..., :2], a["joints"][..., :2])
+
+
+# ---------------------------------------------------------------------------------------------
+# Floor levelling.
+
+
+def test_floor_normal_of_a_sloped_walk():
+    """Points on z = 0.03 x - 0.01 spread 3 m along x and 20 cm along y: the slope along the
+    walk is measured exactly (normal (-0.03, 0, 1) normalised), the cross slope, which the points
+    cannot measure, is not; a few corners 4 cm under the floor are ignored."""
+    rng = np.random.default_rng(0)
+    half = rng.uniform(-1.5, 1.5, 100)
+    x, y = np.repeat(half, 2), np.tile([-0.1, 0.1], 100)  # uncorrelated: principal axes x, y
+    z = 0.03 * x - 0.01
+    z[:6] -= 0.04
+    normal, directions = floor_normal(np.column_stack([x, y, z]), min_span_m=1.0)
+    assert directions == 1
+    expected = np.array([-0.03, 0.0, 1.0]) / np.hypot(0.03, 1.0)
+    np.testing.assert_allclose(normal, expected, atol=1e-9)
+    # spread in both directions: both slopes
+    y2 = rng.uniform(-1.5, 1.5, 200)
+    normal2, directions2 = floor_normal(np.column_stack([x, y2, 0.02 * x + 0.05 * y2]))
+    assert directions2 == 2
+    np.testing.assert_allclose(normal2, np.array([-0.02, -0.05, 1.0]) / np.sqrt(1.0029), atol=1e-9)
+
+
+def test_floor_normal_of_a_person_standing_still():
+    rng = np.random.default_rng(1)
+    points = np.column_stack([rng.uniform(-0.2, 0.2, (50, 2)), rng.normal(0.0, 0.005, 50)])
+    normal, directions = floor_normal(points, min_span_m=1.0)
+    assert directions == 0
+    np.testing.assert_array_equal(normal, [0.0, 0.0, 1.0])
+
+
+def _stance_tilt_deg(motion):
+    cand, _ = stance_candidates(
+        motion["joints"], motion["global_quat"], motion["bone_lengths"], 50.0, 0.2
+    )
+    normal, _ = floor_normal(cand)
+    return np.degrees(np.arccos(normal[2]))
+
+
+def test_level_floor_removes_a_known_tilt():
+    """A bundled walk, levelled, then tipped 2 degrees about a horizontal axis (scipy's rotation,
+    independent of ours): levelling measures about 2 degrees, removes it, and gives back the
+    levelled walk's joints up to a shift (a rigid turn: local rotations untouched)."""
+    from scipy.spatial.transform import Rotation
+
+    seq = ingest_sequence(FILES["daz"], SKELETONS["daz"], INGEST, 50.0)
+    assert seq["floor_levelled"] and 0.0 < seq["floor_tilt_deg"] < 1.0
+    assert _stance_tilt_deg(seq) < 0.01
+    # about x: a slope along y, the direction of the walk (the one tilt a straight walk shows)
+    tip = Rotation.from_rotvec(np.radians(2.0) * np.array([1.0, 0.0, 0.0]))
+    tipped = {k: np.array(seq[k]) for k in ("root_pos", "local_quat", "bone_lengths")}
+    tipped["source_joints"] = tip.apply(seq["source_joints"].reshape(-1, 3)).reshape(
+        seq["source_joints"].shape
+    )
+    tipped["root_pos"] = tip.apply(seq["root_pos"])
+    root = Rotation.from_quat(seq["root_quat"][:, [1, 2, 3, 0]])  # (w, x, y, z) -> scipy's
+    tipped["root_quat"] = (tip * root).as_quat()[:, [3, 0, 1, 2]]
+    tipped["joints"], tipped["global_quat"] = forward_kinematics_np(
+        tipped["root_pos"], tipped["root_quat"], tipped["local_quat"], tipped["bone_lengths"]
+    )
+    local_before = tipped["local_quat"].copy()
+    done = level_floor(tipped, 50.0, 0.2)
+    assert done["floor_levelled"]
+    assert abs(done["floor_tilt_deg"] - 2.0) < 0.05
+    assert _stance_tilt_deg(tipped) < 0.05
+    np.testing.assert_array_equal(tipped["local_quat"], local_before)
+    shift = (tipped["joints"] - seq["joints"]).reshape(-1, 3).mean(0)
+    err = np.linalg.norm(tipped["joints"] - seq["joints"] - shift, axis=-1)
+    assert err.max() < 0.005  # 2 degrees: 14 cm over the walk's 4 m; back to within 5 mm
+
+
+def test_level_floor_can_be_off_and_leaves_steep_ground(tmp_path):
+    off = ingest_sequence(FILES["daz"], SKELETONS["daz"], {**INGEST, "level_floor": False}, 50.0)
+    assert not off["floor_levelled"]
+    steep = ingest_sequence(
+        FILES["daz"], SKELETONS["daz"], {**INGEST, "level_max_tilt_deg": 0.01}, 50.0
+    )
+    assert not steep["floor_levelled"] and steep["floor_tilt_deg"] > 0.01
+    np.testing.assert_array_equal(steep["joints"], off["joints"])
+    attrs = _write(tmp_path / "a.h5", "daz")
+    assert attrs["floor_levelled"] and attrs["floor_tilt_deg"] > 0
 
 
 # ---------------------------------------------------------------------------------------------

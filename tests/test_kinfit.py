@@ -432,7 +432,6 @@ def test_config_errors_name_the_key():
     with pytest.raises(InputError, match=r"kinfit\.ground_points"):
         kf.resolve_config({"ground_points": "flat"})
     assert kf.resolve_config({"ground_points": "foot_flat"})["ground_points"] == "foot_flat"
-    assert kf.DEFAULT_CONFIG["ground_points"] == "lowest"  # the prior as before (issue 4)
     cfg = kf.resolve_config({"weights": {"w_pacc": 0.5}})
     assert cfg["weights"]["w_pacc"] == 0.5 and cfg["weights"]["w_2d"] == 1e-3
 
@@ -445,7 +444,8 @@ def test_config_yaml_and_schema_cover_every_kinfit_key():
     assert (
         set(config["weights"]) == set(kf.KINFIT_WEIGHT_KEYS) == set(props["weights"]["properties"])
     )
-    kf.resolve_config(config)  # valid as shipped
+    # valid as shipped, and the library's defaults are config.yaml's values
+    assert kf.resolve_config(config) == kf.resolve_config({})
 
 
 def test_model_parameters_are_the_papers_variables():

@@ -91,6 +91,9 @@ properties:
     properties:
       source_lowpass_hz: {type: number, exclusiveMinimum: 0}
       stance_speed_mps: {type: number, exclusiveMinimum: 0}
+      level_floor: {type: boolean, description: "BVH sources: turn the sequence so that the plane through the stance feet is level (docs/retargeting.md 'Floor levelling')"}
+      level_min_span_m: {type: number, exclusiveMinimum: 0, description: "level_floor: only along directions in which the stance feet spread at least this far (m)"}
+      level_max_tilt_deg: {type: number, exclusiveMinimum: 0, description: "level_floor: a steeper floor (a ramp, stairs) is left as it is (degrees)"}
       ball_foot_offset:
         type: object
         additionalProperties: false
