@@ -400,7 +400,10 @@ def test_all_low_confidence_detections_are_a_clear_error_and_write_nothing(tmp_p
     assert not list(tmp_path.glob("*.tmp*"))
 
 
-def test_partly_nan_detections_give_a_finite_fit(tmp_path):
+@pytest.mark.parametrize("weights", [{"w_ground": 0.0}, {}], ids=["no_ground", "default_ground"])
+def test_partly_nan_detections_give_a_finite_fit(tmp_path, weights):
+    """Also with the default gated ground prior, whose gate reads the same holed 2D."""
+
     def holes(kp2d, kp3d, conf):
         kp2d, kp3d, conf = kp2d.copy(), kp3d.copy(), conf.copy()
         kp2d[::3, :10] = np.nan  # a third of the frames lose 10 keypoints in 2D
@@ -410,12 +413,14 @@ def test_partly_nan_detections_give_a_finite_fit(tmp_path):
         return kp2d, kp3d, conf
 
     paths, _ = _write_inputs(tmp_path, kp_mutate=holes)
-    out, res = _run(paths, tmp_path)
+    out, res = _run(paths, tmp_path, weights=weights)
     with h5py.File(out) as f:
         for name, ds in f.items():
             if isinstance(ds, h5py.Dataset) and ds.dtype.kind == "f":
                 assert np.isfinite(ds[()]).all(), name
         assert np.isfinite(f["loss/total"][()]).all()
+        if not weights:  # the gate found still feet off the floor: the prior was at work
+            assert f["loss/ground"][0] > 0
     assert res.optim.history["total"][-1] < res.optim.history["total"][0]
 
 
