@@ -229,7 +229,7 @@ properties:
           w_gmm: {type: number, minimum: 0}
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
-          w_ground: {type: number, minimum: 0, description: "ground prior: the lowest foot point of each frame on the floor (not in the paper, docs/kinfit.md)"}
+          w_ground: {type: number, minimum: 0, description: "ground prior: the foot points chosen by ground_points (default: the still feet's toe and heel) on the floor; not in the paper (docs/kinfit.md); 0: off"}
 
   ablations:
     type: array
@@ -284,7 +284,7 @@ properties:
           w_gmm: {type: number, minimum: 0}
           w_pacc: {type: number, minimum: 0}
           w_thetaacc: {type: number, minimum: 0}
-          w_ground: {type: number, minimum: 0, description: "ground prior: the lowest foot point of each frame on the floor (not in the paper, docs/kinfit.md)"}
+          w_ground: {type: number, minimum: 0, description: "ground prior: the foot points chosen by ground_points (default: the still feet's toe and heel) on the floor; not in the paper (docs/kinfit.md); 0: off"}
 
   grf:
     type: object
