@@ -42,7 +42,7 @@ from physmotion.io.bvh import frame_rate, read_bvh, read_bvh_header
 from physmotion.kinematics import forward_kinematics_np
 from physmotion.resample import resample_motion, resample_signal, resampled_frame_count
 from physmotion.retarget import RetargetOptions, RetargetResult, retarget
-from physmotion.rotations import quat_mul, quat_to_matrix
+from physmotion.rotations import quat_between, quat_mul, quat_to_matrix
 
 DEFAULT_LOWPASS_HZ = 12.0
 DEFAULT_STANCE_SPEED_MPS = 0.2
@@ -171,16 +171,6 @@ def floor_normal(
     return normal / np.linalg.norm(normal), len(used)
 
 
-def _rotation_onto_up(normal: np.ndarray) -> np.ndarray:
-    """(4,) the smallest rotation (w, x, y, z) that turns ``normal`` onto +z."""
-    axis = np.cross(normal, [0.0, 0.0, 1.0])
-    s, c = np.linalg.norm(axis), float(normal[2])
-    if s < 1e-15:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    half = 0.5 * np.arctan2(s, c)
-    return np.concatenate([[np.cos(half)], np.sin(half) * axis / s])
-
-
 def level_floor(
     motion: dict[str, np.ndarray],
     fps: float,
@@ -191,17 +181,16 @@ def level_floor(
     """Turn ``motion`` (``root_pos``, ``root_quat``, ``local_quat``, ``bone_lengths``,
     ``source_joints``; ``joints`` and ``global_quat`` are recomputed) in place so that the plane
     through its stance candidates is level (module docstring). Returns what was done:
-    ``floor_tilt_deg`` (the tilt measured), ``floor_levelled`` (whether it was removed),
-    ``floor_tilt_directions``."""
+    ``floor_tilt_deg`` (the tilt measured) and ``floor_levelled`` (whether it was removed)."""
     candidate, _ = stance_candidates(
         motion["joints"], motion["global_quat"], motion["bone_lengths"], fps, stance_speed_mps
     )
     normal, directions = floor_normal(candidate, min_span_m)
     tilt = float(np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0))))
-    done = {"floor_tilt_deg": tilt, "floor_levelled": False, "floor_tilt_directions": directions}
+    done = {"floor_tilt_deg": tilt, "floor_levelled": False}
     if directions == 0 or tilt == 0.0 or tilt > max_tilt_deg:
         return done
-    q = torch.as_tensor(_rotation_onto_up(normal))
+    q = quat_between(torch.as_tensor(normal), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
     pivot = np.nanmean(candidate, axis=0)
     turn = quat_to_matrix(q).numpy()
     for name in ("root_pos", "source_joints"):
