@@ -4,9 +4,10 @@ Reads the Snakemake benchmark files of finished runs ({results}/benchmarks/**/<r
 ``cpu_time`` and wall ``s`` in seconds, peak resident memory ``max_rss`` in MB) and, for the
 per-chunk rules, the chunk's frames and fit iterations from its artifacts next to them; fits
 ``cpu_time = a + b * work`` and ``max_rss = c + d * frames`` by least squares per rule (work:
-physmotion.cluster.work_frames, frames times the fit's iterations relative to the default's)
+physmotion.workflow.cluster.work_frames, frames times the fit's iterations relative to the
+default's)
 and prints, per rule, the largest measurements, the fit, and the largest ratios of measured
-to requested (physmotion.cluster.request): CPU time / runtime, wall time / runtime and
+to requested (physmotion.workflow.cluster.request): CPU time / runtime, wall time / runtime and
 RSS / mem_mb (below 1: the request covers every measured job).
 
     python benchmarks/cluster_resources.py [results folder ...]
@@ -23,8 +24,8 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from physmotion import cluster
 from physmotion.synthesis.settings import default_schedule
+from physmotion.workflow import cluster
 
 ROOT = Path(__file__).resolve().parents[1]
 # the default and full runs, and the video demo (the pose model on video: keypoints_video)
@@ -98,7 +99,8 @@ def _rule_key(row) -> str:
 
 
 def _work(row) -> float:
-    """The measured job's work frames (physmotion.cluster.work_frames; renders: 20 s cap)."""
+    """The measured job's work frames (physmotion.workflow.cluster.work_frames; renders: 20 s
+    cap)."""
     its = {k: row.get(k) for k in ("kinfit_iterations", "physfit_iterations")}
     its = {k: (None if pd.isna(v) else v) for k, v in its.items()}
     return cluster.work_frames(

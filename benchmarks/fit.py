@@ -116,7 +116,7 @@ def _cpu_s() -> float:
 
 def _record_lbfgs(records: list[dict[str, Any]]) -> None:
     """Wrap ``run_lbfgs`` where kinfit and physfit look it up, recording each run."""
-    from physmotion import kinfit, physfit
+    from physmotion.fitting import kinfit, physfit
 
     real = kinfit.run_lbfgs
 
@@ -140,10 +140,10 @@ def _record_lbfgs(records: list[dict[str, Any]]) -> None:
 def _fit_priors(chunk_cfg: dict[str, Any], out_dir: str) -> None:
     """Ingest the bundled train sequences and fit the shape space and the pose prior on them,
     as the ``shape_space`` and ``pose_prior`` rules do (scripts/shape_space.py, pose_prior.py)."""
-    from physmotion.dag import build_chunk_table
-    from physmotion.ingest import write_ingest_chunk
-    from physmotion.pose_prior import make_pose_prior_artifact
-    from physmotion.shape import make_shape_space_artifact
+    from physmotion.body.shape import make_shape_space_artifact
+    from physmotion.datasets.ingest import write_ingest_chunk
+    from physmotion.fitting.pose_prior import make_pose_prior_artifact
+    from physmotion.workflow.dag import build_chunk_table
 
     out = Path(out_dir)
     table = build_chunk_table(chunk_cfg)
@@ -180,29 +180,29 @@ def _fit_priors(chunk_cfg: dict[str, Any], out_dir: str) -> None:
 
 def _call_stage(stage: str, kw: dict[str, Any]) -> None:
     if stage == "ingest":
-        from physmotion.ingest import write_ingest_chunk
+        from physmotion.datasets.ingest import write_ingest_chunk
 
         write_ingest_chunk(**kw)
     elif stage == "keypoints":
-        from physmotion.detections import make_keypoints_artifact
+        from physmotion.keypoints.simulated import make_keypoints_artifact
 
         make_keypoints_artifact(**kw)
     elif stage == "ik":
-        from physmotion.ik import make_ik_artifact
+        from physmotion.body.ik import make_ik_artifact
 
         make_ik_artifact(**kw)
     elif stage == "smooth":
-        from physmotion.filtering import make_smooth_artifact
+        from physmotion.fitting.smoothing import make_smooth_artifact
 
         make_smooth_artifact(**kw)
     elif stage == "priors":
         _fit_priors(**kw)
     elif stage == "kinfit":
-        from physmotion.kinfit import make_kinfit_artifact
+        from physmotion.fitting.kinfit import make_kinfit_artifact
 
         make_kinfit_artifact(**kw)
     elif stage == "physfit":
-        from physmotion.physfit import make_physfit_artifact
+        from physmotion.fitting.physfit import make_physfit_artifact
 
         make_physfit_artifact(**kw)
     else:
@@ -215,13 +215,6 @@ def _worker(task: dict[str, Any]) -> dict[str, Any]:
 
     t_import = time.perf_counter()
     import torch
-
-    import physmotion.detections
-    import physmotion.filtering
-    import physmotion.ik
-    import physmotion.ingest
-    import physmotion.kinfit
-    import physmotion.physfit  # noqa: F401  (imports before the baseline RSS)
 
     import_s = time.perf_counter() - t_import
     torch.set_num_threads(int(task["threads"]))
@@ -360,7 +353,7 @@ def _load_fit_inputs(kw: dict[str, Any]):
     """The stage's inputs, read as make_kinfit_artifact / make_physfit_artifact read them."""
     import torch
 
-    from physmotion.kinfit import DTYPE, read_fit_inputs
+    from physmotion.fitting.kinfit import DTYPE, read_fit_inputs
 
     src_path = kw["smooth_path"] if "smooth_path" in kw else kw["start_path"]
     inp = read_fit_inputs(
@@ -393,14 +386,14 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
 
     import torch
 
-    from physmotion import physics_losses as pl
-    from physmotion.body import body_params, contact_points_world
-    from physmotion.dynamics import root_residual
-    from physmotion.finite_differences import finite_differences
-    from physmotion.kinfit import prepare_fit
-    from physmotion.kinfit import resolve_config as kin_resolve
-    from physmotion.losses import smoothness_terms
-    from physmotion.physfit import prepare_physics
+    from physmotion.body.mass import body_params, contact_points_world
+    from physmotion.dynamics.finite_differences import finite_differences
+    from physmotion.dynamics.rnea import root_residual
+    from physmotion.fitting import physics_losses as pl
+    from physmotion.fitting.kinfit import prepare_fit
+    from physmotion.fitting.kinfit import resolve_config as kin_resolve
+    from physmotion.fitting.losses import smoothness_terms
+    from physmotion.fitting.physfit import prepare_physics
 
     init, det, space, prior, fps, extra = _load_fit_inputs(kw)
     log = logging.getLogger("physmotion.benchmark")
@@ -563,7 +556,7 @@ def choose_sequence(args: argparse.Namespace, cfg: dict[str, Any]) -> tuple[Path
         return path, args.skeleton, "chosen with --bvh"
     if DEFAULT_BVH.exists():
         return DEFAULT_BVH, DEFAULT_SKELETON, "default: the shared data library"
-    from physmotion.dag import build_chunk_table
+    from physmotion.workflow.dag import build_chunk_table
 
     table = build_chunk_table(_abs_config(cfg))
     row = table.sort_values("sequence_frames").iloc[-1]
@@ -698,8 +691,8 @@ def main() -> None:
 
     cfg = yaml.safe_load((REPO / "config.yaml").read_text())
     fps = float(cfg["fps"])
-    from physmotion.config import dataset_skeleton_options
-    from physmotion.ingest import sequence_frame_count
+    from physmotion.datasets.ingest import sequence_frame_count
+    from physmotion.workflow.config import dataset_skeleton_options
 
     bvh, skel_name, note = choose_sequence(args, cfg)
     skel = dataset_skeleton_options(cfg["datasets"]["cmu"], skel_name)

@@ -20,13 +20,13 @@ import pandas as pd
 import torch
 import yaml
 
-from physmotion.config import dataset_skeleton_options
-from physmotion.detections import make_keypoints_artifact
-from physmotion.evaluation import evaluate_chunk
-from physmotion.filtering import make_smooth_artifact
-from physmotion.ik import make_ik_artifact
-from physmotion.ingest import sequence_frame_count, write_ingest_chunk
+from physmotion.body.ik import make_ik_artifact
+from physmotion.datasets.ingest import sequence_frame_count, write_ingest_chunk
+from physmotion.evaluation.estimation import evaluate_chunk
+from physmotion.fitting.smoothing import make_smooth_artifact
 from physmotion.io.sheet import read_sheet
+from physmotion.keypoints.simulated import make_keypoints_artifact
+from physmotion.workflow.config import dataset_skeleton_options
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("mpjpe_mm", "root_err_mm", "e_smooth_mm", "sigma_smooth_mm")

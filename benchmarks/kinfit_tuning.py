@@ -1,6 +1,6 @@
 """Kinematic-fit weight tuning on the `train` chunks of the default run (docs/kinfit.md).
 
-Runs ``physmotion.kinfit.make_kinfit_artifact`` on the chosen chunks of an existing default
+Runs ``physmotion.fitting.kinfit.make_kinfit_artifact`` on the chosen chunks of an existing default
 run (``results/``: ``smooth.h5``, ``keypoints.h5``, the priors) with a config override, in
 parallel processes (one torch thread each), and prints MPJPE, root error and e_smooth of the
 smooth stage and of the fit against ground truth, per chunk and frame-weighted over the chunks.
@@ -37,8 +37,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def loso_prior(root: Path, subject: str, out: Path) -> Path:
     """The pose prior refitted (stage defaults) without ``subject``'s train chunks."""
+    from physmotion.fitting.pose_prior import make_pose_prior_artifact
     from physmotion.io.artifacts import Artifact
-    from physmotion.pose_prior import make_pose_prior_artifact
 
     paths = [
         p
@@ -52,9 +52,9 @@ def loso_prior(root: Path, subject: str, out: Path) -> Path:
 def _one(args: tuple[str, dict, str, bool]) -> dict:
     import torch
 
+    from physmotion.evaluation.metrics import estimation_metrics
+    from physmotion.fitting.kinfit import make_kinfit_artifact
     from physmotion.io.artifacts import Artifact
-    from physmotion.kinfit import make_kinfit_artifact
-    from physmotion.metrics import estimation_metrics
 
     torch.set_num_threads(1)
     chunk_dir, cfg, out_dir, loso = args

@@ -4,8 +4,8 @@
 
 Times, at T frames (default 2000, one chunk) with torch on N threads (default 2):
 
-* ``rnea``: physmotion.dynamics.rnea, all 75 generalised forces (Featherstone's RNEA);
-* ``root_residual``: physmotion.dynamics.root_residual with its default method (what the
+* ``rnea``: physmotion.dynamics.rnea.rnea, all 75 generalised forces (Featherstone's RNEA);
+* ``root_residual``: physmotion.dynamics.rnea.root_residual with its default method (what the
   physics fit evaluates: eq. 3's root residual with 8 contact forces): the fused C kernel
   when it is available (``kernel`` in the row name), else torch;
 * ``root_residual composite``: the same in torch (``method="composite"``), the baseline;
@@ -13,7 +13,7 @@ Times, at T frames (default 2000, one chunk) with torch on N threads (default 2)
 each forward only (no autograd) and forward + backward (autograd through a scalar loss to
 every input that the fit optimises: configuration, velocities, accelerations, contact forces
 and the body's mass model as a differentiable function of the bone lengths,
-physmotion.body.body_params, built inside the timed call), in float64 and float32; and
+physmotion.body.mass.body_params, built inside the timed call), in float64 and float32; and
 beside them pinocchio's
 ``rnea`` and ``computeRNEADerivatives`` on the same model, looped over the frames in Python
 (time per frame -> frames/s). Each figure is the median of ``repeats`` timed runs after
@@ -36,10 +36,11 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from physmotion import body as body_module
-from physmotion import dynamics, kinematics, skeleton
-from physmotion.body import BodyParams
-from physmotion.contacts import contact_offsets
+from physmotion.body import kinematics, skeleton
+from physmotion.body import mass as body_module
+from physmotion.body.contacts import contact_offsets
+from physmotion.body.mass import BodyParams
+from physmotion.dynamics import rnea as dynamics
 
 TARGET_MS = 20.0
 
@@ -49,7 +50,7 @@ def make_body() -> tuple[BodyParams, str]:
     bl = torch.as_tensor(skeleton.TEMPLATE_BONE_LENGTHS, dtype=torch.float64)
     body_params = getattr(body_module, "body_params", None)
     if body_params is not None:
-        return body_params(bl), "physmotion.body.body_params(template bone lengths)"
+        return body_params(bl), "physmotion.body.mass.body_params(template bone lengths)"
     rng = np.random.default_rng(0)
     n = skeleton.NUM_JOINTS
     mass = torch.full((n,), 70.0 / n, dtype=torch.float64)
@@ -62,7 +63,7 @@ def make_body() -> tuple[BodyParams, str]:
         inertia=inertia,
         contact_offsets=contact_offsets(bl),
     )
-    return stand_in, "stand-in body (physmotion.body.body_params missing)"
+    return stand_in, "stand-in body (physmotion.body.mass.body_params missing)"
 
 
 def random_inputs(t: int, dtype: torch.dtype, seed: int = 0) -> dict[str, torch.Tensor]:

@@ -1,7 +1,8 @@
 """convert_blazepose_onnx: MediaPipe's bundled BlazePose models as ONNX (keypoints backend onnx).
 
 Converts ``pose_detection.tflite`` and ``pose_landmark_full.tflite`` from the installed
-mediapipe wheel with our own converter (:mod:`physmotion.tflite_to_onnx`: float16 and sparse
+mediapipe wheel with our own converter (:mod:`physmotion.keypoints.detectors.tflite_to_onnx`:
+float16 and sparse
 weights folded into float32 initializers, ops translated one by one), checks each with
 ``onnx.checker`` and writes ``pose_detection.onnx`` and ``pose_landmark_full.onnx`` into
 ``--out-dir`` atomically. Example::
@@ -19,7 +20,7 @@ import time
 from pathlib import Path
 
 from physmotion.errors import InputError
-from physmotion.tflite_to_onnx import convert_blazepose
+from physmotion.keypoints.detectors.tflite_to_onnx import convert_blazepose
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

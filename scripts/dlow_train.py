@@ -19,7 +19,7 @@ from physmotion.io.atomic import atomic_text
 from physmotion.synthesis.settings import resolve_train_config
 from physmotion.synthesis.train import save_models, train_cvae, train_dlow
 from physmotion.synthesis.windows import read_dataset
-from physmotion.workflow import run_stage, stderr_to_log_file
+from physmotion.workflow.stage import run_stage, stderr_to_log_file
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -2,11 +2,11 @@
 
 import pandas as pd
 
-from physmotion.config import evaluation_rates
 from physmotion.errors import InputError
-from physmotion.evaluation import markdown_tables, missing_stage_rows, summarize
+from physmotion.evaluation.estimation import markdown_tables, missing_stage_rows, summarize
 from physmotion.io.atomic import atomic_text
-from physmotion.workflow import run_stage
+from physmotion.workflow.config import evaluation_rates
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake, log):

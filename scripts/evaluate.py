@@ -1,9 +1,9 @@
 """evaluate: estimation and plausibility metrics of every motion-bearing stage of one chunk."""
 
-from physmotion.evaluation import evaluate_chunk
+from physmotion.evaluation.estimation import evaluate_chunk
 from physmotion.io.artifacts import Artifact
 from physmotion.io.atomic import atomic_text
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake, log):

@@ -3,14 +3,14 @@ export/contacts.csv, export/physfit.trc, export/physfit_grf.mot of one chunk.
 
 ``snakemake.input``: ``physfit``, optional ``ingest`` (a TRC source's frame for the OpenSim
 files); ``snakemake.output``: ``bvh``, ``csv``, ``trc``, ``mot``; ``snakemake.params.options``:
-the ``export`` config section (physmotion.export.ExportOptions).
+the ``export`` config section (physmotion.report.export.ExportOptions).
 """
 
 import logging
 from typing import Any
 
-from physmotion.export import chunk_export
-from physmotion.workflow import run_stage
+from physmotion.report.export import chunk_export
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

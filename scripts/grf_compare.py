@@ -4,16 +4,16 @@ plots/grf.png of one chunk (docs/forces.md "Evaluation against force plates").
 ``snakemake.input``: ``ingest``, ``kinfit``, ``physfit`` and ``ablations`` (the ablations'
 physics fits, named by ``params.options["ablations"]``, as ``workflow/rules/grf.smk`` lists
 them); ``snakemake.output``: ``tsv``, ``png``. ``snakemake.params.options``: ``ablations`` and
-``grf`` (settings, ``physmotion.grf.GRF_DEFAULTS`` keys).
+``grf`` (settings, ``physmotion.evaluation.force_plates.GRF_DEFAULTS`` keys).
 """
 
 import logging
 from typing import Any
 
-from physmotion.grf import compare_chunk, grf_figure
+from physmotion.evaluation.force_plates import compare_chunk, grf_figure
 from physmotion.io.atomic import atomic_text
-from physmotion.plots import save_figure
-from physmotion.workflow import run_stage
+from physmotion.report.plots import save_figure
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -1,5 +1,6 @@
 """grf_table: every grf.tsv of a dataset -> tables/grf.{tsv,md}: per split and method, pooled
-over the chunks (physmotion.grf.summarize_chunks). Rule ``grf_report_table`` turns the Markdown
+over the chunks (physmotion.evaluation.force_plates.summarize_chunks). Rule ``grf_report_table``
+turns the Markdown
 into the report's HTML page."""
 
 import logging
@@ -7,9 +8,9 @@ from typing import Any
 
 import pandas as pd
 
-from physmotion.grf import grf_markdown, summarize_chunks
+from physmotion.evaluation.force_plates import grf_markdown, summarize_chunks
 from physmotion.io.atomic import atomic_text
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

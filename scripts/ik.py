@@ -7,9 +7,9 @@
 import logging
 from typing import Any
 
-from physmotion.ik import make_ik_artifact
+from physmotion.body.ik import make_ik_artifact
 from physmotion.io.artifacts import METADATA_KEYS
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

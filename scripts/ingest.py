@@ -1,8 +1,8 @@
 """ingest: one motion-capture file -> one chunk of canonical-skeleton motion (ingest.h5)."""
 
-from physmotion.ingest import write_ingest_chunk
+from physmotion.datasets.ingest import write_ingest_chunk
 from physmotion.io.artifacts import METADATA_KEYS
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake, log):

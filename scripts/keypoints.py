@@ -10,14 +10,14 @@ sheet's ``camera`` and the chunk's ``chunk_start``/``chunk_stop`` (frames at ``f
 """
 
 from physmotion.io.artifacts import METADATA_KEYS
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake, log):
     opts = snakemake.params.options
     metadata = {k: opts[k] for k in METADATA_KEYS if k in opts}
     if opts.get("backend") == "precomputed":  # a detections file (docs/detections.md)
-        from physmotion.precomputed import make_precomputed_keypoints_artifact
+        from physmotion.keypoints.precomputed import make_precomputed_keypoints_artifact
 
         make_precomputed_keypoints_artifact(
             snakemake.input.detections,
@@ -32,7 +32,7 @@ def main(snakemake, log):
         )
         return
     if opts.get("format") == "video":
-        from physmotion.video_keypoints import make_video_keypoints_artifact
+        from physmotion.keypoints.video import make_video_keypoints_artifact
 
         make_video_keypoints_artifact(
             snakemake.input.video,
@@ -48,7 +48,7 @@ def main(snakemake, log):
         )
         return
     if opts.get("backend") == "trajectory":
-        from physmotion.trajectories import make_trajectory_keypoints_artifact
+        from physmotion.datasets.trc import make_trajectory_keypoints_artifact
 
         make_trajectory_keypoints_artifact(
             snakemake.input.ingest,
@@ -59,7 +59,7 @@ def main(snakemake, log):
             log=log,
         )
         return
-    from physmotion.detections import make_keypoints_artifact
+    from physmotion.keypoints.simulated import make_keypoints_artifact
 
     make_keypoints_artifact(
         snakemake.input[0],  # ingest.h5

@@ -8,9 +8,9 @@ section, ``fps`` and the chunk's metadata (dataset, subject, sequence, action, s
 import logging
 from typing import Any
 
+from physmotion.fitting.kinfit import make_kinfit_artifact
 from physmotion.io.artifacts import METADATA_KEYS
-from physmotion.kinfit import make_kinfit_artifact
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -8,9 +8,9 @@ and ``kinfit`` config sections, ``fps`` and the chunk's metadata.
 import logging
 from typing import Any
 
+from physmotion.fitting.physfit import make_physfit_artifact
 from physmotion.io.artifacts import METADATA_KEYS
-from physmotion.physfit import make_physfit_artifact
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

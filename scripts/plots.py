@@ -3,7 +3,7 @@
 ``snakemake.input``: ``ingest`` (datasets with ground truth only), ``smooth``, ``kinfit``,
 ``physfit`` (named, as
 ``workflow/rules/report.smk`` lists them); ``snakemake.output``: one PNG per name of
-``physmotion.plots.PLOT_NAMES``, all in one folder. ``snakemake.params.options``: the chunk's
+``physmotion.report.plots.PLOT_NAMES``, all in one folder. ``snakemake.params.options``: the chunk's
 metadata and the ``evaluate`` config section (the GT contact-label thresholds).
 """
 
@@ -11,8 +11,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from physmotion.plots import PLOT_NAMES, chunk_plots
-from physmotion.workflow import run_stage
+from physmotion.report.plots import PLOT_NAMES, chunk_plots
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

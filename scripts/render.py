@@ -3,15 +3,15 @@
 ``snakemake.input``: ``ingest``, ``kinfit``, ``physfit``, ``keypoints`` (named, as
 ``workflow/rules/report.smk`` lists them); ``snakemake.output``: ``mp4`` (H.264) and ``html``
 (the report's player page, the MP4 embedded). ``snakemake.params.options``: the ``render``
-config section (physmotion.render.RenderOptions).
+config section (physmotion.report.render.RenderOptions).
 """
 
 import logging
 import time
 from typing import Any
 
-from physmotion.render import chunk_render
-from physmotion.workflow import run_stage
+from physmotion.report.render import chunk_render
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -5,8 +5,8 @@ from pathlib import Path
 from typing import Any
 
 from physmotion.io.atomic import atomic_text
-from physmotion.plots import markdown_tables_html
-from physmotion.workflow import run_stage
+from physmotion.report.plots import markdown_tables_html
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -1,6 +1,6 @@
 """shape_space: ingest.h5 of the train sequences -> priors/shape_space.h5.
 
-A symmetric linear shape space of bone lengths (physmotion/shape.py; SPEC "Skeleton and body";
+A symmetric linear shape space of bone lengths (physmotion/body/shape.py; SPEC "Skeleton and body";
 the paper's SMPL ``beta``, section 3.3 and supplementary B). ``snakemake.params.options``: the
 ``shape_space`` config section, the datasets it was fitted on and ``fps``, as
 ``workflow/rules/shape_space.smk`` passes them.
@@ -9,9 +9,9 @@ the paper's SMPL ``beta``, section 3.3 and supplementary B). ``snakemake.params.
 import logging
 from typing import Any
 
-from physmotion.shape import make_shape_space_artifact
-from physmotion.skeleton import JOINT_NAMES
-from physmotion.workflow import run_stage
+from physmotion.body.shape import make_shape_space_artifact
+from physmotion.body.skeleton import JOINT_NAMES
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

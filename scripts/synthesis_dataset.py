@@ -11,7 +11,7 @@ import logging
 from typing import Any
 
 from physmotion.synthesis.windows import ChunkEntry, build_dataset
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -17,7 +17,7 @@ from physmotion.io.atomic import atomic_text
 from physmotion.synthesis.metrics import evaluate_samples
 from physmotion.synthesis.train import load_models, sample_cvae_random, sample_dlow
 from physmotion.synthesis.windows import read_dataset
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -14,7 +14,7 @@ from physmotion.io.atomic import atomic_path
 from physmotion.synthesis.onnx_export import export_dlow_onnx, onnx_torch_difference
 from physmotion.synthesis.train import load_models
 from physmotion.synthesis.windows import read_dataset
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

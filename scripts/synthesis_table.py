@@ -13,11 +13,11 @@ from typing import Any
 import pandas as pd
 
 from physmotion.io.atomic import atomic_text
-from physmotion.plots import markdown_tables_html
+from physmotion.report.plots import markdown_tables_html
 from physmotion.synthesis.metrics import zero_velocity_metrics
 from physmotion.synthesis.tables import BASELINE, synthesis_table
 from physmotion.synthesis.windows import read_dataset
-from physmotion.workflow import run_stage
+from physmotion.workflow.stage import run_stage
 
 
 def main(snakemake: Any, log: logging.Logger) -> None:

@@ -1,8 +1,9 @@
 """Build the independent multi-view reference of the video demo (reference.h5).
 
-Runs BlazePose (physmotion.pose_backends) on the three synchronised Pose2Sim views, undistorts
+Runs BlazePose (physmotion.keypoints.detectors.blazepose) on the three synchronised Pose2Sim views,
+undistorts
 the 2D with the scene calibration, triangulates with a per-view left/right label choice
-(physmotion.triangulation), and writes, atomically (a temporary file renamed into place):
+(physmotion.cameras.triangulation), and writes, atomically (a temporary file renamed into place):
 
 * ``keypoints3d_world`` (T, 33, 3) m: the BlazePose keypoints in the calibration's world frame
   (z up, floor at z ~ 0), at the video rate;
@@ -10,16 +11,18 @@ the 2D with the scene calibration, triangulates with a per-view left/right label
 * ``reprojection_error_px`` (T, V): per view and frame, the confidence-weighted mean pixel
   error of the reprojected keypoints (undistorted pixels);
 * ``views_used`` (T, 33): views that saw each keypoint;
-* ``joints`` (T, 24, 3) m: our canonical joints (physmotion.layouts.to_canonical);
-* ``stance`` (T, 2) bool, left and right foot: physmotion.video_evaluation.stance_labels on the
+* ``joints`` (T, 24, 3) m: our canonical joints (physmotion.keypoints.layouts.to_canonical);
+* ``stance`` (T, 2) bool, left and right foot: physmotion.evaluation.video_reference.stance_labels
+on the
   BlazePose heel and toe-tip keypoints (a sole keypoint lower than 7 cm and slower than
   0.3 m/s after a 6 Hz low-pass; why these thresholds: its DEFAULT_STANCE_HEIGHT_M);
 * ``fps`` (the video's), ``views`` (names), and per view ``detections/<view>/{image_px,
   world_m, confidence}`` (BlazePose's raw output, distorted pixels).
 
 and a JSON summary beside it (``--summary``): per view the mean reprojection error, the flip
-frames found, the precision/recall of the monocular flip detector (physmotion.flips) against
-them, and the monocular ground-plane estimate (physmotion.ground_plane) against the
+frames found, the precision/recall of the monocular flip detector (physmotion.keypoints.flips)
+against
+them, and the monocular ground-plane estimate (physmotion.cameras.ground_plane) against the
 calibration (camera height, pitch, roll).
 
 Usage: ``python scripts/video_reference.py --output results/video/reference.h5`` (defaults:
@@ -37,22 +40,26 @@ from typing import Any
 
 import numpy as np
 
-from physmotion.calibration import CalibratedCamera, read_pose2sim_toml
+from physmotion.cameras.calibration import CalibratedCamera, read_pose2sim_toml
+from physmotion.cameras.ground_plane import camera_tilt, estimate_camera_pose
+from physmotion.cameras.triangulation import triangulate_with_flips
 from physmotion.errors import InputError
-from physmotion.flips import detect_flips, repair_flips
-from physmotion.ground_plane import camera_tilt, estimate_camera_pose
-from physmotion.io.artifacts import write_artifact
-from physmotion.io.atomic import atomic_text
-from physmotion.layouts import get_layout, to_canonical
-from physmotion.pose_backends import BlazePoseDetector, VideoDetections, detect_video
-from physmotion.triangulation import triangulate_with_flips
-from physmotion.video_evaluation import (
+from physmotion.evaluation.video_reference import (
     DEFAULT_STANCE_HEIGHT_M,
     DEFAULT_STANCE_LOWPASS_HZ,
     DEFAULT_STANCE_SPEED_MPS,
     flip_detection_scores,
     stance_labels,
 )
+from physmotion.io.artifacts import write_artifact
+from physmotion.io.atomic import atomic_text
+from physmotion.keypoints.detectors.blazepose import (
+    BlazePoseDetector,
+    VideoDetections,
+    detect_video,
+)
+from physmotion.keypoints.flips import detect_flips, repair_flips
+from physmotion.keypoints.layouts import get_layout, to_canonical
 
 LOG = logging.getLogger("video_reference")
 REPO = Path(__file__).resolve().parents[1]
@@ -103,7 +110,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--global-labels",
         choices=("majority", "first"),
         default="majority",
-        help="which reading is the true left/right per frame (physmotion.triangulation)",
+        help="which reading is the true left/right per frame (physmotion.cameras.triangulation)",
     )
     args = p.parse_args(argv)
     if len(args.tables) != len(args.videos):

@@ -11,17 +11,17 @@ from typing import Any
 
 import pandas as pd
 
-from physmotion import plausibility as pl
-from physmotion.evaluation import markdown_table
-from physmotion.io.artifacts import Artifact
-from physmotion.io.atomic import atomic_text
-from physmotion.plots import lowest_point_heights
-from physmotion.video_evaluation import (
+from physmotion.evaluation import plausibility as pl
+from physmotion.evaluation.estimation import markdown_table
+from physmotion.evaluation.video_reference import (
     evaluate_against_reference,
     flip_detection_scores,
     read_reference,
 )
-from physmotion.workflow import run_stage
+from physmotion.io.artifacts import Artifact
+from physmotion.io.atomic import atomic_text
+from physmotion.report.plots import lowest_point_heights
+from physmotion.workflow.stage import run_stage
 
 MOTION = ("root_pos", "root_quat", "local_quat", "bone_lengths")
 COLUMNS = [

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from physmotion import skeleton
-from physmotion.ingest import ingest_sequence
-from physmotion.rotations import as_tensor, quat_rotate
+from physmotion.body import skeleton
+from physmotion.body.rotations import as_tensor, quat_rotate
+from physmotion.datasets.ingest import ingest_sequence
 
 REPO = Path(__file__).resolve().parents[1]
 CMU = REPO / "resources" / "cmu"

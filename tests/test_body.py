@@ -9,8 +9,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from physmotion import contacts, skeleton
-from physmotion.body import (
+from physmotion.body import contacts, skeleton
+from physmotion.body.kinematics import forward_kinematics, rest_offsets
+from physmotion.body.mass import (
     DE_LEVA_FRACTIONS,
     PRIMITIVE_BODY,
     PRIMITIVE_KINDS,
@@ -23,8 +24,7 @@ from physmotion.body import (
     contact_points_world,
     primitive_inertia,
 )
-from physmotion.kinematics import forward_kinematics, rest_offsets
-from physmotion.shape import ShapeSpace, fit_shape_space
+from physmotion.body.shape import ShapeSpace, fit_shape_space
 from tests.test_shape import bundled_train_skeletons
 
 RHO = 1000.0
@@ -88,7 +88,7 @@ def _bounds(center, half):
 
 
 def _rot_z_to(axis):
-    """A rotation whose third column is ``axis`` (scipy, independent of physmotion.body)."""
+    """A rotation whose third column is ``axis`` (scipy, independent of physmotion.body.mass)."""
     axis = np.asarray(axis) / np.linalg.norm(axis)
     rot, _ = Rotation.align_vectors([axis], [[0.0, 0.0, 1.0]])
     return rot.as_matrix()
@@ -233,7 +233,7 @@ def test_mean_body_weighs_like_an_adult_with_anthropometric_fractions(which, mea
     for name in ("head_neck", "trunk", "thigh", "shank", "upper_arm", "forearm"):
         assert fractions[name] == pytest.approx(DE_LEVA_FRACTIONS[name], rel=0.25), name
     assert fractions["hand"] == pytest.approx(DE_LEVA_FRACTIONS["hand"], rel=0.4)
-    # The foot is the contact box of physmotion.contacts, fuller than a real foot.
+    # The foot is the contact box of physmotion.body.contacts, fuller than a real foot.
     assert DE_LEVA_FRACTIONS["foot"] < fractions["foot"] < 2.5 * DE_LEVA_FRACTIONS["foot"]
 
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from physmotion.calibration import calibrated_camera, default_intrinsics, read_pose2sim_toml
+from physmotion.cameras.calibration import calibrated_camera, default_intrinsics, read_pose2sim_toml
 from physmotion.errors import InputError
 
 CALIBRATION = (

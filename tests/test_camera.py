@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from physmotion.camera import (
+from physmotion.cameras.camera import (
     camera_from_config,
     camera_to_world,
     camera_to_world_direction,
@@ -27,7 +27,7 @@ TARGET = np.array([0.3, -1.2, 0.95])
 
 
 def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) rotations about +z, written out independently of physmotion.rotations."""
+    """(w, x, y, z) rotations about +z, written out independently of physmotion.body.rotations."""
     yaw = np.asarray(yaw, dtype=np.float64)
     return np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=-1)
 

@@ -1,11 +1,11 @@
-"""The cluster resource model (physmotion/cluster.py, docs/cluster.md "Resources")."""
+"""The cluster resource model (physmotion/workflow/cluster.py, docs/cluster.md "Resources")."""
 
 import re
 from pathlib import Path
 
 import pytest
 
-from physmotion import cluster
+from physmotion.workflow import cluster
 
 REPO = Path(__file__).resolve().parents[1]
 

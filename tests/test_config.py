@@ -6,14 +6,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from physmotion.config import (
+from physmotion.synthesis.settings import paper_schedule, workflow_train_config
+from physmotion.workflow.config import (
     ConfigError,
     dataset_skeleton_options,
     evaluation_rates,
     load_schema,
     validate_config,
 )
-from physmotion.synthesis.settings import paper_schedule, workflow_train_config
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = load_schema(REPO / "workflow/schemas/config.schema.yaml")

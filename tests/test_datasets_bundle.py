@@ -19,9 +19,9 @@ import yaml
 from conftest import REPO, default_config
 from snakemake.utils import update_config
 
-from physmotion.config import load_schema, validate_config
-from physmotion.dag import build_chunk_table
 from physmotion.io.sheet import read_sheet
+from physmotion.workflow.config import load_schema, validate_config
+from physmotion.workflow.dag import build_chunk_table
 
 BUNDLES = ("cmu", "cmu_full")
 FULL_OVERLAY = REPO / "config" / "full.yaml"

@@ -13,9 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import skeleton
-from physmotion.camera import look_at_camera, project, world_to_camera
-from physmotion.detections import (
+from physmotion.body import skeleton
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.body.rotations import quat_exp
+from physmotion.cameras.camera import look_at_camera, project, world_to_camera
+from physmotion.errors import InputError
+from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.keypoints.simulated import (
     BLAZEPOSE_MODEL_PATH,
     HMR,
     NoiseParams,
@@ -27,10 +31,6 @@ from physmotion.detections import (
     sequence_rng,
     simulate_detections,
 )
-from physmotion.errors import InputError
-from physmotion.io.artifacts import Artifact, write_artifact
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.rotations import quat_exp
 
 FPS = 50.0
 REPO = Path(__file__).resolve().parents[1]

@@ -12,12 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import _dynamics_kernel, dynamics, kinematics, skeleton
-from physmotion import body as body_module
-from physmotion.body import BodyParams
-from physmotion.contacts import contact_offsets
-from physmotion.finite_differences import finite_differences
-from physmotion.rotations import quat_exp, quat_mul, quat_normalize, quat_rotate
+from physmotion.body import kinematics, skeleton
+from physmotion.body import mass as body_module
+from physmotion.body.contacts import contact_offsets
+from physmotion.body.mass import BodyParams
+from physmotion.body.rotations import quat_exp, quat_mul, quat_normalize, quat_rotate
+from physmotion.dynamics import _kernel as _dynamics_kernel
+from physmotion.dynamics import rnea as dynamics
+from physmotion.dynamics.finite_differences import finite_differences
 
 NJ = skeleton.NUM_JOINTS
 NV = dynamics.NV
@@ -222,7 +224,7 @@ def test_rnea_matches_pinocchio_on_the_real_body_model():
     pin = pytest.importorskip("pinocchio")
     body_params = getattr(body_module, "body_params", None)
     if body_params is None:
-        pytest.skip("physmotion.body.body_params (the mass model) does not exist yet")
+        pytest.skip("physmotion.body.mass.body_params (the mass model) does not exist yet")
     rng = np.random.default_rng(2)
     for _ in range(3):
         bl = _t(skeleton.TEMPLATE_BONE_LENGTHS * rng.uniform(0.8, 1.2, NJ - 1))

@@ -1,4 +1,5 @@
-"""BVH and contact CSV export (physmotion.export): the BVH re-read with physmotion.io.bvh gives
+"""BVH and contact CSV export (physmotion.report.export): the BVH re-read with physmotion.io.bvh
+gives
 the artifact's joints back, the CSV holds the artifact's arrays, the config keys match; the
 OpenSim TRC and ground-reaction .mot read back to our world joints and to the contact forces'
 resultant and moment, in the TRC source's frame where the chunk has one."""
@@ -17,13 +18,14 @@ import yaml
 from conftest import REPO, default_config
 from scipy.spatial.transform import Rotation
 
-from physmotion import contacts, export, kinematics, skeleton
-from physmotion.contacts import CONTACT_NAMES
+from physmotion.body import contacts, kinematics, skeleton
+from physmotion.body.contacts import CONTACT_NAMES
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, ArtifactError, motion_datasets, write_artifact
 from physmotion.io.bvh import POSITION_CHANNELS, bvh_forward_kinematics, read_bvh
 from physmotion.io.mot import read_mot
 from physmotion.io.trc import read_trc
+from physmotion.report import export
 
 FPS = 50.0
 T = 12

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
+from physmotion.body.rotations import quat_exp, quat_from_yaw, quat_mul, quat_rotate, split_yaw
 from physmotion.errors import InputError
-from physmotion.filtering import (
+from physmotion.fitting.smoothing import (
     butter_lowpass,
     filter_quaternions,
     smooth_motion,
     yaw_deltas,
 )
-from physmotion.rotations import quat_exp, quat_from_yaw, quat_mul, quat_rotate, split_yaw
 
 FPS = 50.0
 

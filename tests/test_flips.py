@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from physmotion.calibration import read_pose2sim_toml
-from physmotion.flips import detect_flips, repair_flips
-from physmotion.layouts import get_layout
-from physmotion.triangulation import triangulate_with_flips
+from physmotion.cameras.calibration import read_pose2sim_toml
+from physmotion.cameras.triangulation import triangulate_with_flips
+from physmotion.keypoints.flips import detect_flips, repair_flips
+from physmotion.keypoints.layouts import get_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 DETECTIONS = ROOT / "tests" / "data" / "blazepose_pose2sim.npz"

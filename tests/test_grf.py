@@ -1,4 +1,5 @@
-"""Estimated vs measured ground reaction forces (physmotion.grf; docs/forces.md "Evaluation
+"""Estimated vs measured ground reaction forces (physmotion.evaluation.force_plates; docs/forces.md
+"Evaluation
 against force plates"): the segment table against the published values, the centre of mass,
 plate mass, valid frames, the kinematic baseline, the metrics by hand, and one synthetic chunk
 through compare_chunk, the figure and the table."""
@@ -16,9 +17,10 @@ import torch
 import yaml
 from conftest import REPO
 
-from physmotion import contacts, grf, kinematics, skeleton
+from physmotion.body import contacts, kinematics, skeleton
+from physmotion.evaluation import force_plates as grf
 from physmotion.io.artifacts import motion_datasets, write_artifact
-from physmotion.plots import save_figure
+from physmotion.report.plots import save_figure
 
 FPS = 50.0
 G = grf.GRAVITY

@@ -10,8 +10,10 @@ import pytest
 import torch
 from conftest import bundled_skeleton_options, default_config
 
-from physmotion import skeleton
-from physmotion.camera import (
+from physmotion.body import skeleton
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.body.rotations import quat_from_yaw
+from physmotion.cameras.camera import (
     Camera,
     camera_to_world,
     look_at_camera,
@@ -20,17 +22,15 @@ from physmotion.camera import (
     world_to_camera,
     world_to_camera_direction,
 )
-from physmotion.errors import InputError
-from physmotion.ground_plane import (
+from physmotion.cameras.ground_plane import (
     FOOT_CLEARANCE_M,
     FOOT_JOINTS,
     camera_from_floor,
     camera_tilt,
     estimate_camera_pose,
 )
-from physmotion.ingest import ingest_sequence
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.rotations import quat_from_yaw
+from physmotion.datasets.ingest import ingest_sequence
+from physmotion.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 TURNING_WALK = ROOT / "resources" / "cmu" / "daz_retarget_24fps" / "16_17.bvh.gz"

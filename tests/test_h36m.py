@@ -11,11 +11,9 @@ import torch
 from conftest import default_config
 from h36m_fixtures import OTHER_TAKES, PROTOCOL_TAKES, h36m_positions, write_cdf, write_npz
 
-from physmotion import contacts, skeleton
-from physmotion.dag import build_chunk_table
-from physmotion.detections import make_keypoints_artifact
-from physmotion.errors import InputError
-from physmotion.h36m import (
+from physmotion.body import contacts, skeleton
+from physmotion.cameras.h36m import h36m_camera
+from physmotion.datasets.h36m import (
     CDF_DIR,
     NPZ_FILE,
     discover_sheet,
@@ -24,9 +22,11 @@ from physmotion.h36m import (
     source_options,
     synthesis_splits,
 )
-from physmotion.h36m_cameras import h36m_camera
-from physmotion.ingest import ingest_sequence, write_ingest_chunk
+from physmotion.datasets.ingest import ingest_sequence, write_ingest_chunk
+from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact
+from physmotion.keypoints.simulated import make_keypoints_artifact
+from physmotion.workflow.dag import build_chunk_table
 
 REPO = Path(__file__).resolve().parents[1]
 CAMERAS = REPO / "resources" / "h36m" / "cameras.json"
@@ -266,8 +266,8 @@ def test_keypoints_from_the_videos_find_each_take_s_video(npz_root, cdf_root, tm
     video have; the camera comes from the camera file through the video path's calibration."""
     import cv2
 
-    from physmotion.video import probe_video
-    from physmotion.video_keypoints import _camera
+    from physmotion.io.video import probe_video
+    from physmotion.keypoints.video import _camera
 
     root = tmp_path / "root"
     root.mkdir()
@@ -340,7 +340,7 @@ def test_every_published_camera_sees_the_capture_area():
 
 
 def test_schema_h36m_needs_no_root_or_sheet_but_other_formats_do():
-    from physmotion.config import ConfigError, load_schema, validate_config
+    from physmotion.workflow.config import ConfigError, load_schema, validate_config
 
     schema = load_schema(REPO / "workflow" / "schemas" / "config.schema.yaml")
     config = _config("/data/h36m")

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from h36m_fixtures import OTHER_TAKES, PROTOCOL_TAKES, h36m_positions, write_cdf, write_npz
 
-from physmotion.h36m import CDF_DIR, NPZ_FILE
-from physmotion.h36m_cameras import h36m_camera
+from physmotion.cameras.h36m import h36m_camera
+from physmotion.datasets.h36m import CDF_DIR, NPZ_FILE
 from physmotion.io.artifacts import Artifact
 
 REPO = Path(__file__).resolve().parents[1]

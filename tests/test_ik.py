@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import skeleton
-from physmotion.errors import InputError
-from physmotion.filtering import make_smooth_artifact
-from physmotion.ik import (
+from physmotion.body import skeleton
+from physmotion.body.ik import (
     estimate_bone_lengths,
     ik_from_keypoints,
     make_ik_artifact,
@@ -26,9 +24,11 @@ from physmotion.ik import (
     solve_local_rotations,
     solve_root_translation,
 )
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.body.rotations import quat_exp, quat_from_yaw, quat_mul
+from physmotion.errors import InputError
+from physmotion.fitting.smoothing import make_smooth_artifact
 from physmotion.io.artifacts import Artifact, write_artifact
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.rotations import quat_exp, quat_from_yaw, quat_mul
 
 FPS = 50.0
 _PAR = np.array(skeleton.PARENTS[1:])

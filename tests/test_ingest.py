@@ -10,9 +10,9 @@ import pytest
 import torch
 from conftest import bundled_skeleton_options, default_config
 
-from physmotion import contacts, skeleton
-from physmotion.errors import InputError
-from physmotion.ingest import (
+from physmotion.body import contacts, skeleton
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.datasets.ingest import (
     floor_normal,
     ingest_sequence,
     level_floor,
@@ -20,9 +20,9 @@ from physmotion.ingest import (
     stance_candidates,
     write_ingest_chunk,
 )
+from physmotion.datasets.retarget import JOINT_MAPS
+from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.retarget import JOINT_MAPS
 
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "resources" / "cmu"

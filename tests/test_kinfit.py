@@ -1,4 +1,4 @@
-"""The kinematic fit (physmotion/kinfit.py; paper 3.3 without physics): recovery of a motion
+"""The kinematic fit (physmotion/fitting/kinfit.py; paper 3.3 without physics): recovery of a motion
 drawn from the spline and shape family, the L-BFGS loop's bookkeeping (counts, best iterate,
 divergence), the stage artifact, and bad detections (all low-confidence, partly NaN)."""
 
@@ -13,16 +13,16 @@ import torch
 import yaml
 from conftest import REPO
 
-from physmotion import kinfit as kf
-from physmotion import skeleton
+from physmotion.body import skeleton
+from physmotion.body.kinematics import forward_kinematics, forward_kinematics_np, rest_offsets
+from physmotion.body.rotations import quat_exp, quat_mul
+from physmotion.body.shape import ShapeSpace
 from physmotion.errors import InputError
+from physmotion.fitting import kinfit as kf
+from physmotion.fitting.losses import project_points
+from physmotion.fitting.pose_prior import PRIOR_JOINTS, PosePrior
+from physmotion.fitting.splines import HermiteSpline, root_rotation
 from physmotion.io.artifacts import Artifact, write_artifact
-from physmotion.kinematics import forward_kinematics, forward_kinematics_np, rest_offsets
-from physmotion.losses import project_points
-from physmotion.pose_prior import PRIOR_JOINTS, PosePrior
-from physmotion.rotations import quat_exp, quat_mul
-from physmotion.shape import ShapeSpace
-from physmotion.splines import HermiteSpline, root_rotation
 
 F64 = torch.float64
 FPS = 50.0
@@ -484,7 +484,7 @@ def test_the_loss_computes_the_keypoint_weights_once_and_matches_the_raw_losses(
     detections starts a fresh cache."""
     import dataclasses
 
-    from physmotion import losses
+    from physmotion.fitting import losses
 
     ss = _shape_space()
     base = _base_motion(10, 2)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from physmotion import skeleton
+from physmotion.body import skeleton
 from physmotion.errors import InputError
-from physmotion.layouts import (
+from physmotion.keypoints.layouts import (
     DERIVED_CONFIDENCE,
     LAYOUTS,
     get_layout,
@@ -157,7 +157,7 @@ def test_match_keypoint_names_snake_case_mixed_case_and_first_duplicate():
 
 
 def test_keypoint_keys_are_unique_within_each_layout():
-    from physmotion.layouts import _keypoint_keys
+    from physmotion.keypoints.layouts import _keypoint_keys
 
     for name, layout in LAYOUTS.items():
         seen: dict[str, str] = {}

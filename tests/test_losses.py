@@ -1,4 +1,4 @@
-"""Pose and smoothness losses (physmotion.losses): zero at the truth, growing away from it,
+"""Pose and smoothness losses (physmotion.fitting.losses): zero at the truth, growing away from it,
 gradients against finite differences, NaN/zero-confidence masking, analytic references.
 
 Ground truth: forward kinematics of random rotations on the template body, filmed by a
@@ -13,10 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import losses, skeleton
-from physmotion.camera import look_at_camera, project
-from physmotion.kinematics import forward_kinematics, rest_offsets
-from physmotion.losses import (
+from physmotion.body import skeleton
+from physmotion.body.kinematics import forward_kinematics, rest_offsets
+from physmotion.body.rotations import quat_exp, quat_mul
+from physmotion.body.shape import ShapeSpace
+from physmotion.cameras.camera import look_at_camera, project
+from physmotion.fitting import losses
+from physmotion.fitting.losses import (
     DEFAULT_WEIGHTS,
     angle_acceleration_loss,
     angular_acceleration,
@@ -32,8 +35,6 @@ from physmotion.losses import (
     smoothness_terms,
     weighted_sum,
 )
-from physmotion.rotations import quat_exp, quat_mul
-from physmotion.shape import ShapeSpace
 
 FPS = 50.0
 J = skeleton.NUM_JOINTS
@@ -58,7 +59,7 @@ def scene():
     m = _motion()
     cam = look_at_camera(np.array([0.1, -0.2, 0.95]), heading_yaw=0.3, azimuth_deg=20.0)
     joints = m["joints"].numpy()
-    kp2d = project(joints, cam)  # exact projection (numpy, physmotion.camera)
+    kp2d = project(joints, cam)  # exact projection (numpy, physmotion.cameras.camera)
     kp3d = (joints - joints[:, :1]) @ cam.R.T  # exact camera-frame pelvis-relative 3D
     rng = np.random.default_rng(3)
     conf = rng.uniform(0.5, 1.0, size=joints.shape[:2])
@@ -627,7 +628,7 @@ def test_data_terms_with_precomputed_keypoint_weights_equal_the_raw_inputs(scene
 def test_smoothness_with_shared_log_increments_equals_the_plain_call():
     """``increments=log_increments(q)`` (what the physics fit shares with its finite
     differences) gives exactly the plain values and gradients; a wrong shape is an error."""
-    from physmotion.finite_differences import finite_differences, log_increments
+    from physmotion.dynamics.finite_differences import finite_differences, log_increments
 
     m = _motion(frames=9, seed=4)
     q = m["local_quat"].clone().requires_grad_(True)
@@ -707,7 +708,7 @@ def _two_feet(left_pitch: float, right_lift: float, left_drop: float = 0.0) -> t
     """(1, 8, 3) contact points (``contacts.contact_points``) of a left foot pitched by
     ``left_pitch`` rad about the lateral axis and lowered until its lowest corner is
     ``left_drop`` below the floor, and a flat right foot ``right_lift`` m up."""
-    from physmotion.contacts import BOX_Z, FOOT_BONES, contact_points
+    from physmotion.body.contacts import BOX_Z, FOOT_BONES, contact_points
 
     bones = torch.full((1, 23), 0.14, dtype=torch.float64)
     quat = torch.zeros(1, 24, 4, dtype=torch.float64)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from physmotion import metrics, skeleton
+from physmotion.body import skeleton
+from physmotion.evaluation import metrics
 
 
 def _still(t: int = 10, seed: int = 0) -> np.ndarray:

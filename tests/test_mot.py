@@ -1,5 +1,5 @@
 """OpenSim .mot files (physmotion.io.mot) and ground reactions on our frames
-(physmotion.ground_reactions).
+(physmotion.datasets.forces).
 
 Hand-read values are from the bundled force-plate trial (resources/grf/grf_walk.mot, a copy of
 shared/data/grf), checked with awk: the right foot's vertical force ``ground_force_r_vy``
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from physmotion import ground_reactions as gr
+from physmotion.datasets import forces as gr
 from physmotion.errors import InputError
 from physmotion.io.mot import mot_text, read_mot, write_mot
 

@@ -1,4 +1,5 @@
-"""The physics fit (physmotion/physfit.py; paper 3.3.1-3.3.3, eq. 1-6): dynamic consistency at
+"""The physics fit (physmotion/fitting/physfit.py; paper 3.3.1-3.3.3, eq. 1-6): dynamic consistency
+at
 a dynamically consistent truth (a ballistic phase, standing still) against an independent centre
 of mass, the initial and unilateral contact forces, gradients (finite, and against central
 differences), the stage artifact, the ``init: smooth`` ablation, the config, bad detections,
@@ -25,18 +26,18 @@ from test_kinfit import (
     _write_inputs,
 )
 
-from physmotion import kinfit as kf
-from physmotion import physfit as pf
-from physmotion import physics_losses as pl
-from physmotion.body import body_params, contact_points_world
-from physmotion.contacts import contact_points
-from physmotion.dynamics import GRAVITY
+from physmotion.body.contacts import contact_points
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.body.mass import body_params, contact_points_world
+from physmotion.body.rotations import quat_conj, quat_exp, quat_rotate
+from physmotion.dynamics.rnea import GRAVITY
 from physmotion.errors import InputError
+from physmotion.fitting import kinfit as kf
+from physmotion.fitting import physfit as pf
+from physmotion.fitting import physics_losses as pl
+from physmotion.fitting.pose_prior import PRIOR_JOINTS, PosePrior
+from physmotion.fitting.splines import evaluate, fit_knots, hermite_basis, knot_frames
 from physmotion.io.artifacts import Artifact
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.pose_prior import PRIOR_JOINTS, PosePrior
-from physmotion.rotations import quat_conj, quat_exp, quat_rotate
-from physmotion.splines import evaluate, fit_knots, hermite_basis, knot_frames
 
 F64 = torch.float64
 E_Z = torch.tensor([0.0, 0.0, 1.0], dtype=F64)

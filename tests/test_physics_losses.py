@@ -1,4 +1,4 @@
-"""Physics losses (physmotion/physics_losses.py): each term zero inside its feasible set and
+"""Physics losses (physmotion/fitting/physics_losses.py): each term zero inside its feasible set and
 positive outside, the contact variable's limits, finite gradients on the boundary (feet exactly
 on the ground, zero forces), and gradients against finite differences."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import physics_losses as pl
+from physmotion.fitting import physics_losses as pl
 
 F64 = torch.float64
 

@@ -1,9 +1,10 @@
-"""Physical-plausibility metrics and their evaluation (physmotion.plausibility, .evaluation).
+"""Physical-plausibility metrics and their evaluation (physmotion.evaluation.plausibility,
+.evaluation).
 
 References are independent of the code under test: statics (the feet carry m g, the centre of
 pressure sits under the centre of mass, from the mass model's own forward kinematics), free
 fall, the friction pyramid's bound on horizontal force, local optimality of the best forces
-under physmotion.dynamics itself, and hand-made points, forces and labels with known answers.
+under physmotion.dynamics.rnea itself, and hand-made points, forces and labels with known answers.
 """
 
 from __future__ import annotations
@@ -15,11 +16,12 @@ import pandas as pd
 import pytest
 import torch
 
-from physmotion import evaluation, kinematics, skeleton
-from physmotion import plausibility as pl
+from physmotion.body import kinematics, skeleton
+from physmotion.body.rotations import quat_exp, quat_mul, quat_rotate
+from physmotion.evaluation import estimation as evaluation
+from physmotion.evaluation import plausibility as pl
+from physmotion.evaluation.metrics import METRIC_NAMES
 from physmotion.io.artifacts import Artifact, motion_datasets, write_artifact
-from physmotion.metrics import METRIC_NAMES
-from physmotion.rotations import quat_exp, quat_mul, quat_rotate
 
 G = pl.GRAVITY
 FPS = 50.0
@@ -131,7 +133,7 @@ def test_free_fall_has_zero_residual_without_forces():
 def test_too_fast_a_horizontal_push_is_bounded_by_friction_and_locally_optimal():
     """Sliding the standing body at 1.5 g: with mu = 1 the feet give at most |F_x| <= F_z, so
     ||residual force|| >= (a - g) / sqrt(2); and no feasible change of the forces lowers the
-    residual computed by physmotion.dynamics itself (checks the NNLS's linear model)."""
+    residual computed by physmotion.dynamics.rnea itself (checks the NNLS's linear model)."""
     t, acc = 9, 1.5 * G
     m = _rest_motion(t)
     m["root_pos"][:, 0] += 0.5 * acc * (np.arange(t) / FPS) ** 2

@@ -1,4 +1,4 @@
-"""Per-chunk plots (physmotion.plots): figure contents on synthetic arrays, the PNG writer on
+"""Per-chunk plots (physmotion.report.plots): figure contents on synthetic arrays, the PNG writer on
 synthetic artifacts, the report's HTML tables, and the rule's plot names."""
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ import pytest
 from conftest import REPO
 from matplotlib.figure import Figure
 
-from physmotion import kinematics, plots, skeleton
-from physmotion import plausibility as pl
+from physmotion.body import kinematics, skeleton
+from physmotion.evaluation import plausibility as pl
+from physmotion.evaluation.metrics import e_smooth_mm
 from physmotion.io.artifacts import ArtifactError, motion_datasets, write_artifact
-from physmotion.metrics import e_smooth_mm
+from physmotion.report import plots
 
 FPS = 50.0
 UNITS = re.compile(r"[(\[].+[)\]]")

@@ -20,7 +20,7 @@ import pytest
 from onnx import TensorProto, helper
 
 from physmotion.errors import InputError
-from physmotion.pose_onnx import (
+from physmotion.keypoints.detectors.onnx import (
     Detection,
     OnnxPoseDetector,
     choose_person,
@@ -28,7 +28,7 @@ from physmotion.pose_onnx import (
     ssd_anchor_centres,
     warp_perspective_bilinear,
 )
-from physmotion.tflite_to_onnx import (
+from physmotion.keypoints.detectors.tflite_to_onnx import (
     BLAZEPOSE_MODELS,
     DimensionMetadata,
     SparsityParameters,
@@ -472,8 +472,8 @@ def test_no_person_gives_none(blazepose_onnx: dict[str, Path], with_detector: bo
 def test_make_detector_builds_the_onnx_backend(
     blazepose_onnx: dict[str, Path], frame: np.ndarray
 ) -> None:
-    from physmotion.layouts import get_layout
-    from physmotion.pose_backends import make_detector
+    from physmotion.keypoints.detectors.blazepose import make_detector
+    from physmotion.keypoints.layouts import get_layout
 
     detector = make_detector(
         "onnx",

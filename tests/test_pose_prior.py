@@ -1,4 +1,4 @@
-"""The GMM pose prior (physmotion/pose_prior.py; paper supplementary A, ``L_prior``): EM,
+"""The GMM pose prior (physmotion/fitting/pose_prior.py; paper supplementary A, ``L_prior``): EM,
 likelihood against scipy, gradients, mirroring, the artifact, and held-out real poses."""
 
 import json
@@ -14,12 +14,12 @@ from conftest import REPO, RESOURCES, bundled_skeleton_options, default_config
 from scipy import stats
 from scipy.special import logsumexp
 
-from physmotion import skeleton
+from physmotion.body import skeleton
+from physmotion.body.kinematics import forward_kinematics, rest_offsets
+from physmotion.body.rotations import quat_exp, quat_log, quat_mul, quat_normalize
+from physmotion.datasets.ingest import ingest_sequence, write_ingest_chunk
 from physmotion.errors import InputError
-from physmotion.ingest import ingest_sequence, write_ingest_chunk
-from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
-from physmotion.kinematics import forward_kinematics, rest_offsets
-from physmotion.pose_prior import (
+from physmotion.fitting.pose_prior import (
     LEAF_JOINTS,
     PRIOR_JOINTS,
     REG_COVAR,
@@ -28,7 +28,7 @@ from physmotion.pose_prior import (
     kmeans,
     mirror_features,
 )
-from physmotion.rotations import quat_exp, quat_log, quat_mul, quat_normalize
+from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
 
 F64 = torch.float64
 TWO_JOINTS = (1, 2)  # a 6-D feature space for the synthetic mixtures

@@ -16,11 +16,11 @@ import pytest
 import torch
 from conftest import REPO, RESOURCES, bundled_skeleton_options, default_config
 
-from physmotion import skeleton
+from physmotion.body import skeleton
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
-from physmotion.layouts import get_layout
-from physmotion.precomputed import (
+from physmotion.keypoints.layouts import get_layout
+from physmotion.keypoints.precomputed import (
     SequenceClock,
     check_span,
     make_precomputed_keypoints_artifact,
@@ -252,7 +252,7 @@ def test_each_layout_maps_to_our_joints(tmp_path, layout):
 
 def test_missing_joints_are_placed_for_the_ik_with_zero_rotation_to_the_parent():
     """The hand continues the forearm; the foot keeps its rest angle to the shank."""
-    from physmotion.precomputed import initial_keypoints3d
+    from physmotion.keypoints.precomputed import initial_keypoints3d
 
     body = _rest_body(3)
     body[:, J("left_wrist")] = body[:, J("left_elbow")] + [0.0, 0.0, -0.25]  # forearm down
@@ -365,8 +365,8 @@ def test_h36m_cameras_follow_the_ground_truths_ground_shift(tmp_path):
 @pytest.fixture(scope="module")
 def simulated_chunk(tmp_path_factory):
     """The bundled 16_35 (65 frames) ingested and filmed by the simulator (hmr noise)."""
-    from physmotion.detections import make_keypoints_artifact
-    from physmotion.ingest import write_ingest_chunk
+    from physmotion.datasets.ingest import write_ingest_chunk
+    from physmotion.keypoints.simulated import make_keypoints_artifact
 
     tmp = tmp_path_factory.mktemp("sim")
     cfg = default_config()
@@ -501,13 +501,13 @@ def _as_coco(x: np.ndarray) -> np.ndarray:
 def test_kinfit_and_physfit_run_on_coco17_detections(simulated_chunk, tmp_path):
     """COCO-17 has no feet (balls of the feet) and no hands: they are missing, confidence 0,
     placed for the IK only; the fits then run and stay finite and close to the ground truth."""
-    from physmotion.evaluation import evaluate_chunk
-    from physmotion.filtering import make_smooth_artifact
-    from physmotion.ik import make_ik_artifact
-    from physmotion.kinfit import make_kinfit_artifact
-    from physmotion.physfit import make_physfit_artifact
-    from physmotion.pose_prior import PRIOR_JOINTS, PosePrior
-    from physmotion.shape import ShapeSpace
+    from physmotion.body.ik import make_ik_artifact
+    from physmotion.body.shape import ShapeSpace
+    from physmotion.evaluation.estimation import evaluate_chunk
+    from physmotion.fitting.kinfit import make_kinfit_artifact
+    from physmotion.fitting.physfit import make_physfit_artifact
+    from physmotion.fitting.pose_prior import PRIOR_JOINTS, PosePrior
+    from physmotion.fitting.smoothing import make_smooth_artifact
 
     src = Artifact(simulated_chunk / "keypoints.h5")
     conf = src.read("confidence")
@@ -575,7 +575,7 @@ def test_a_video_dataset_checks_against_the_video_and_takes_its_image_size(tmp_p
 def test_h36m_takes_find_their_files_by_the_datasets_pattern(tmp_path):
     from h36m_fixtures import h36m_positions, write_npz
 
-    from physmotion.h36m import NPZ_FILE, discover_sheet
+    from physmotion.datasets.h36m import NPZ_FILE, discover_sheet
 
     walk = h36m_positions("walk")
     write_npz(tmp_path / NPZ_FILE, {"S9": {"Walking": walk[:120], "Walking 1": walk[:130]}})

@@ -1,4 +1,5 @@
-"""Per-chunk renders (physmotion.render): geometry helpers, and a few-frame, low-resolution MP4
+"""Per-chunk renders (physmotion.report.render): geometry helpers, and a few-frame, low-resolution
+MP4
 of synthetic artifacts that is H.264, has the expected frame count and size, and decodes to
 frames that show the skeletons."""
 
@@ -14,10 +15,12 @@ import pytest
 import yaml
 from conftest import REPO, default_config
 
-from physmotion import camera, kinematics, render, skeleton
-from physmotion import plausibility as pl
+from physmotion.body import kinematics, skeleton
+from physmotion.cameras import camera
 from physmotion.errors import InputError
+from physmotion.evaluation import plausibility as pl
 from physmotion.io.artifacts import ArtifactError, motion_datasets, write_artifact
+from physmotion.report import render
 
 FPS = 50.0
 META = {"dataset": "syn", "subject": "s0", "sequence": "walk", "action": "walking",

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from physmotion.resample import (
+from physmotion.signal.resample import (
     lowpass,
     make_quaternions_continuous,
     resample_motion,

@@ -9,17 +9,17 @@ import torch
 from conftest import bundled_skeleton_options
 from scipy.spatial.transform import Rotation
 
-from physmotion import contacts, skeleton
-from physmotion.errors import InputError
-from physmotion.io.bvh import read_bvh
-from physmotion.retarget import (
+from physmotion.body import contacts, skeleton
+from physmotion.body.rotations import quat_identity
+from physmotion.datasets.retarget import (
     JOINT_MAPS,
     RetargetOptions,
     axis_conversion,
     resolve_joint_map,
     retarget,
 )
-from physmotion.rotations import quat_identity
+from physmotion.errors import InputError
+from physmotion.io.bvh import read_bvh
 
 RES = Path(__file__).resolve().parents[1] / "resources" / "cmu"
 FILES = {

@@ -5,8 +5,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from physmotion import kinematics, skeleton
-from physmotion.rotations import (
+from physmotion.body import kinematics, skeleton
+from physmotion.body.rotations import (
     heading_yaw,
     kabsch,
     matrix_to_quat,

@@ -8,17 +8,22 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import skeleton
-from physmotion.config import ConfigError, dataset_skeleton_options, load_schema, validate_config
-from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
-from physmotion.io.bvh import read_bvh
-from physmotion.io.sheet import read_sheet
-from physmotion.retarget import RetargetOptions, retarget
-from physmotion.shape import (
+from physmotion.body import skeleton
+from physmotion.body.shape import (
     ShapeSpace,
     dedupe_skeletons,
     fit_shape_space,
     read_training_skeletons,
+)
+from physmotion.datasets.retarget import RetargetOptions, retarget
+from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
+from physmotion.io.bvh import read_bvh
+from physmotion.io.sheet import read_sheet
+from physmotion.workflow.config import (
+    ConfigError,
+    dataset_skeleton_options,
+    load_schema,
+    validate_config,
 )
 from tests.conftest import REPO, default_config
 
@@ -234,7 +239,7 @@ def test_config_section_is_schema_checked():
 
 
 def test_personal_shape_space_is_the_given_body_with_a_free_size():
-    from physmotion.shape import ShapeSpace, personal_shape_space
+    from physmotion.body.shape import ShapeSpace, personal_shape_space
 
     rng = np.random.default_rng(3)
     shared = ShapeSpace(

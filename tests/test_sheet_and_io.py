@@ -6,10 +6,10 @@ import h5py
 import numpy as np
 import pytest
 
-from physmotion.chunking import chunk_bounds
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
 from physmotion.io.sheet import read_sheet, sanitize
+from physmotion.workflow.chunking import chunk_bounds
 
 HEADER = "subject\tsequence\taction\tfile\tsplit\n"
 

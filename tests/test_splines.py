@@ -1,4 +1,4 @@
-"""Cubic Hermite splines (physmotion/splines.py; paper section 3.2): knots, exactness,
+"""Cubic Hermite splines (physmotion/fitting/splines.py; paper section 3.2): knots, exactness,
 Catmull-Rom initial tangents, continuity, gradients, trailing dimensions, rotation offsets."""
 
 import math
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion.filtering import smooth_motion
-from physmotion.rotations import quat_exp, quat_from_yaw, quat_mul, quat_normalize
-from physmotion.splines import (
+from physmotion.body.rotations import quat_exp, quat_from_yaw, quat_mul, quat_normalize
+from physmotion.fitting.smoothing import smooth_motion
+from physmotion.fitting.splines import (
     HermiteSpline,
     catmull_rom_tangents,
     compose_rotation_offsets,

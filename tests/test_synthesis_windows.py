@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from physmotion import skeleton
+from physmotion.body import skeleton
 from physmotion.errors import InputError
 from physmotion.io.artifacts import write_artifact
 from physmotion.synthesis import windows as sw

@@ -1,4 +1,4 @@
-"""OpenSim TRC in (physmotion.io.trc, physmotion.trajectories) and the `trajectory` backend.
+"""OpenSim TRC in (physmotion.io.trc, physmotion.datasets.trc) and the `trajectory` backend.
 
 Hand-read values are from the bundled trial (resources/grf, a copy of shared/data/grf), checked
 with ``sed -n 7p resources/grf/joints_smpl24.trc`` and ``head -3`` of the files.
@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion import skeleton
+from physmotion.body import skeleton
+from physmotion.body.ik import ik_from_trajectory
+from physmotion.body.kinematics import forward_kinematics_np
+from physmotion.body.rotations import quat_exp, quat_from_yaw
+from physmotion.datasets.trc import fill_gaps, place_missing_leaves, retarget_trc, trc_joints
 from physmotion.errors import InputError
-from physmotion.ik import ik_from_trajectory
+from physmotion.fitting.losses import world_3d_loss
 from physmotion.io.trc import read_trc, trc_frame_count, trc_units, write_trc
-from physmotion.kinematics import forward_kinematics_np
-from physmotion.losses import world_3d_loss
-from physmotion.rotations import quat_exp, quat_from_yaw
-from physmotion.trajectories import fill_gaps, place_missing_leaves, retarget_trc, trc_joints
 
 GRF = Path(__file__).resolve().parents[1] / "resources" / "grf"
 JOINTS_TRC = GRF / "joints_smpl24.trc"
@@ -214,11 +214,11 @@ def test_a_pose2sim_halpe_trc_maps_by_name_with_head_fallback_and_placed_hands(t
 
 
 def test_the_bundled_trial_ingests_with_forces_and_feeds_the_trajectory_backend(tmp_path):
-    from physmotion.dag import trc_options
-    from physmotion.ik import make_ik_artifact
-    from physmotion.ingest import sequence_frame_count, write_ingest_chunk
+    from physmotion.body.ik import make_ik_artifact
+    from physmotion.datasets.ingest import sequence_frame_count, write_ingest_chunk
+    from physmotion.datasets.trc import make_trajectory_keypoints_artifact
     from physmotion.io.artifacts import Artifact
-    from physmotion.trajectories import make_trajectory_keypoints_artifact
+    from physmotion.workflow.dag import trc_options
     from tests.conftest import default_config
 
     cfg = default_config()

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from physmotion.camera import look_at_camera, project
+from physmotion.cameras.camera import look_at_camera, project
+from physmotion.cameras.triangulation import triangulate, triangulate_with_flips
 from physmotion.errors import InputError
-from physmotion.layouts import get_layout
-from physmotion.triangulation import triangulate, triangulate_with_flips
+from physmotion.keypoints.layouts import get_layout
 
 LAYOUT = get_layout("blazepose33")
 TARGET = np.array([0.2, -0.4, 1.0])

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from physmotion.errors import InputError
-from physmotion.video import iter_frames, probe_video
+from physmotion.io.video import iter_frames, probe_video
 
 
 def _write_video(path, n, fps=25.0, size=(64, 48)):

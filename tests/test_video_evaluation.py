@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from physmotion.errors import InputError
-from physmotion.video_evaluation import (
+from physmotion.evaluation.video_reference import (
     VideoReference,
     evaluate_against_reference,
     flip_detection_scores,

@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from physmotion.calibration import calibrated_camera
+from physmotion.cameras.calibration import calibrated_camera
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact
-from physmotion.video import iter_frames
-from physmotion.video_keypoints import make_video_keypoints_artifact, video_frame_count
+from physmotion.io.video import iter_frames
+from physmotion.keypoints.video import make_video_keypoints_artifact, video_frame_count
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "resources" / "video" / "pose2sim_demo_singleperson_cam03.mp4"

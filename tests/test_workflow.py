@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 import yaml
 
+from physmotion.body.kinematics import forward_kinematics_np
 from physmotion.io.artifacts import Artifact
-from physmotion.kinematics import forward_kinematics_np
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("ingest", "keypoints", "ik", "smooth", "kinfit", "physfit", "physfit_no_dynamics")
@@ -257,7 +257,8 @@ def test_the_onnx_export_samples_with_the_synthesize_script(tiny_run):
 
 def test_tables_agree_with_a_plain_numpy_recomputation(tiny_run):
     """One chunk's table figures recomputed from the artifacts with numpy alone (not with
-    physmotion.metrics), and the dataset table's frame-weighted means from the chunk rows."""
+    physmotion.evaluation.metrics), and the dataset table's frame-weighted means from the chunk
+    rows."""
     tmp, _ = tiny_run
     res = tmp / "results/tiny"
     chunk = res / "s02/02_01/c00"

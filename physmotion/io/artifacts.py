@@ -17,7 +17,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from physmotion import __version__, skeleton
+from physmotion import __version__
+from physmotion.body import skeleton
 from physmotion.io.atomic import atomic_path
 
 METADATA_KEYS: tuple[str, ...] = ("dataset", "subject", "sequence", "action", "split", "chunk")

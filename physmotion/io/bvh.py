@@ -11,7 +11,8 @@ Conventions (standard BVH, as in every file under ``resources/cmu``):
   Zposition)`` from its parent (the world, for the root).
 
 Everything stays in the file's own units and axes; conversion to the project's world frame is
-done by :mod:`physmotion.retarget`. Every problem raises :class:`physmotion.errors.InputError`
+done by :mod:`physmotion.datasets.retarget`. Every problem raises
+:class:`physmotion.errors.InputError`
 naming the file, the line and what is wrong.
 """
 

@@ -16,7 +16,7 @@ The layout, as OpenSim writes it (ground reactions, coordinates, any table over 
 Any other ``key=value`` line is kept in :attr:`Mot.header`. The time column must increase
 strictly. Every problem raises :class:`physmotion.errors.InputError` naming the file and the
 line. Values keep the file's own units and axes (ground reactions: N, m, N m, OpenSim's y up;
-:mod:`physmotion.ground_reactions` turns them into our world frame).
+:mod:`physmotion.datasets.forces` turns them into our world frame).
 
 :func:`write_mot` writes the same layout atomically, with every number at full precision
 (Python's shortest round-trip repr), so that a written file reads back exactly.

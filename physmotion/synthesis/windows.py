@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from physmotion import skeleton
+from physmotion.body import skeleton
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, ArtifactError, write_artifact
 
@@ -234,7 +234,7 @@ def dataset_entries(
 ) -> list[ChunkEntry]:
     """The entries ``build_dataset`` needs for ``source``, from a chunk table (columns
     ``dataset subject sequence chunk split``, optional ``synth_split``; as
-    physmotion.dag.build_chunk_table): the source's artifact of every train chunk and the
+    physmotion.workflow.dag.build_chunk_table): the source's artifact of every train chunk and the
     ground truth (``ingest.h5``) of every val chunk, under
     ``results/{dataset}/{subject}/{sequence}/{chunk}/``."""
     splits = synthesis_split(chunks)

@@ -5,7 +5,7 @@
 # Needs the SLURM executor plugin, pinned in envs/requirements.txt
 # (snakemake-executor-plugin-slurm), and SLURM accounting (slurmdbd: sacct, sacctmgr).
 # Each job's cores, memory and time come from the rules (threads; resources mem_mb and
-# runtime from the measured model in physmotion/cluster.py); the per-chunk stages are
+# runtime from the measured model in physmotion/workflow/cluster.py); the per-chunk stages are
 # grouped into a few jobs per chunk (docs/cluster.md "Jobs").
 executor: slurm
 jobs: 100                     # SLURM jobs submitted or running at once

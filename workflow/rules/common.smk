@@ -1,12 +1,12 @@
 # Input functions over the sample sheets, config validation, shared wildcard constraints.
 import sys
 
-from physmotion import cluster as cluster_model
-from physmotion.config import ConfigError, evaluation_rates, load_schema, validate_config
-from physmotion.dag import build_chunk_table, enabled_datasets, fitted_datasets
-from physmotion.detections import noise_params
+from physmotion.workflow import cluster as cluster_model
+from physmotion.workflow.config import ConfigError, evaluation_rates, load_schema, validate_config
+from physmotion.workflow.dag import build_chunk_table, enabled_datasets, fitted_datasets
+from physmotion.keypoints.simulated import noise_params
 from physmotion.errors import InputError
-from physmotion.precomputed import check_detections_listed
+from physmotion.keypoints.precomputed import check_detections_listed
 from physmotion.synthesis.settings import workflow_train_config
 
 try:
@@ -119,7 +119,7 @@ def train_ingest_inputs(datasets, section, first_chunk_only=False):
 
 
 # Cluster resources (docs/cluster.md "Resources"): mem_mb and runtime (minutes) of every job
-# from the measured model of physmotion.cluster, grown with the attempt; gpu where a stage
+# from the measured model of physmotion.workflow.cluster, grown with the attempt; gpu where a stage
 # can use one. Local runs only schedule by threads (1 per job), so these change nothing there.
 def chunk_frames(wc):
     row = chunk_row(wc)
@@ -144,7 +144,7 @@ def _chunk_request(model, wc, attempt):
 
 def chunk_resources(model):
     """Resources of a per-chunk rule's job, from the chunk's frames and the fit settings;
-    `model` names the rule's model (physmotion.cluster.MODELS) or is a function of the
+    `model` names the rule's model (physmotion.workflow.cluster.MODELS) or is a function of the
     wildcards that does."""
     name = model if callable(model) else (lambda wc: model)
     return {

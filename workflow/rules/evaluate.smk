@@ -1,6 +1,6 @@
 # Motion-bearing stages scored against the ingested ground truth; later stages append theirs.
 # Nothing downstream names a stage: one with `contact/forces` gets the force checks, one without
-# gets the residual with the best non-negative forces (physmotion.evaluation).
+# gets the residual with the best non-negative forces (physmotion.evaluation.estimation).
 EVALUATED_STAGES = ["ik", "smooth", "kinfit", "physfit", *ABLATIONS]
 
 

@@ -5,7 +5,7 @@
 
 
 def grf_settings():
-    """The comparison's settings (physmotion.grf.GRF_DEFAULTS keys); absent: the defaults."""
+    """The comparison's settings (physmotion.evaluation.force_plates.GRF_DEFAULTS keys); absent: the defaults."""
     return config.get("grf") or {}
 
 

@@ -2,7 +2,7 @@
 # `snakemake --report report.html` embeds every output wrapped in report(): one category per
 # plot (a subcategory per dataset, one row per chunk), the tables, each with its caption from
 # workflow/report/*.rst.
-PLOTS = {  # output name -> report category (physmotion.plots.PLOT_NAMES, in that order; no
+PLOTS = {  # output name -> report category (physmotion.report.plots.PLOT_NAMES, in that order; no
     # colon in a category: the report turns each into an rst link target, and captions may link
     # to it as `Contact forces`_)
     "contact_forces": "Contact forces",

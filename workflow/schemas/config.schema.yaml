@@ -26,7 +26,7 @@ properties:
         format: {enum: [bvh, h36m, video, trc], description: "bvh: motion capture (BVH, optionally .bvh.gz); h36m: Human3.6M's 3D positions (docs/datasets.md); video: monocular video files (docs/video.md); trc: OpenSim TRC 3D keypoint trajectories, optionally with force plates (docs/datasets.md 'Format trc', docs/forces.md)"}
         up_axis: {enum: [y, z], default: y, description: "trc: the file's up axis (OpenSim: y)"}
         length_unit_m: {type: number, exclusiveMinimum: 0, description: "trc: metres per file unit (default: from the file's Units field)"}
-        layout: {type: string, default: auto, description: "trc: the markers' keypoint layout (physmotion24, halpe26, coco17, ...: physmotion/layouts.py; auto: the layout whose names match best)"}
+        layout: {type: string, default: auto, description: "trc: the markers' keypoint layout (physmotion24, halpe26, coco17, ...: physmotion/keypoints/layouts.py; auto: the layout whose names match best)"}
         max_gap_s: {type: number, minimum: 0, default: 0.1, description: "trc: longest marker gap (s) filled by linear interpolation; a longer gap is an error"}
         forces_cop_unit_m: {type: number, exclusiveMinimum: 0, default: 1.0, description: "trc: metres per unit of the force file's centre-of-pressure columns (OpenSim: m)"}
         root: {type: string, description: "folder the sheet's `file` column is relative to (h36m: default h36m_root)"}
@@ -193,7 +193,7 @@ properties:
   kinfit:
     type: object
     additionalProperties: false
-    description: kinematic fit (docs/kinfit.md); every key has a default in physmotion.kinfit.DEFAULT_CONFIG
+    description: kinematic fit (docs/kinfit.md); every key has a default in physmotion.fitting.kinfit.DEFAULT_CONFIG
     properties:
       iterations: {type: integer, minimum: 0, description: "L-BFGS iterations (paper: 250); fewer if a tolerance stops it"}
       history_size: {type: integer, minimum: 1, description: L-BFGS memory}
@@ -239,7 +239,7 @@ properties:
   physfit:
     type: object
     additionalProperties: false
-    description: physics fit (docs/physfit.md); every key has a default in physmotion.physfit.DEFAULT_CONFIG
+    description: physics fit (docs/physfit.md); every key has a default in physmotion.fitting.physfit.DEFAULT_CONFIG
     properties:
       init: {enum: [kinfit, smooth], description: "start from the kinematic fit, or from the smoothed motion (ablation)"}
       iterations: {type: integer, minimum: 0, description: "L-BFGS iterations (paper: 500)"}
@@ -314,7 +314,7 @@ properties:
   render:
     type: object
     additionalProperties: false
-    description: per-chunk MP4 renders (physmotion.render, docs/report.md "Renders")
+    description: per-chunk MP4 renders (physmotion.report.render, docs/report.md "Renders")
     properties:
       enabled: {type: boolean, default: true, description: "render every chunk as part of `rule all`"}
       fps: {type: number, exclusiveMinimum: 0, default: 25, description: "video frame rate (fps); every round(artifact fps / fps)-th frame is drawn"}
@@ -332,7 +332,7 @@ properties:
   export:
     type: object
     additionalProperties: false
-    description: per-chunk BVH and contact CSV of the physics fit (physmotion.export, docs/report.md "Export")
+    description: per-chunk BVH and contact CSV of the physics fit (physmotion.report.export, docs/report.md "Export")
     properties:
       enabled: {type: boolean, default: true, description: "export every chunk as part of `rule all`"}
       rotation_order: {type: string, enum: [ZXY, ZYX, XYZ, XZY, YXZ, YZX], default: ZXY, description: "BVH rotation channel order (ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)"}

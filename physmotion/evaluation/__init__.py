@@ -1,0 +1,2 @@
+"""Evaluation: estimation metrics, physical plausibility, forces against plates, the video
+reference."""

@@ -1,0 +1,685 @@
+"""Estimated vs measured ground reaction forces (issue 11; docs/forces.md "Evaluation against
+force plates").
+
+The paper (section 3.3, eq. 3-5) estimates contact forces at 8 foot points but compares them
+with no measurement. Where a sequence has force plates (``ingest.h5``: ``grf/force`` (T, 2, 3)
+N per foot, left then right, world frame z up; NaN outside the force file's span), this module
+scores the physics fit's forces against them, beside a kinematic baseline:
+
+* ``center_of_mass``: whole-body centre of mass from the 24 joint positions with a standard
+  segment table (Dempster 1955 as tabulated by Winter, ``SEGMENTS``);
+* ``com_acceleration``: its acceleration by central second differences (optionally low-passed);
+* ``plate_mass_kg``: the body mass the plates imply, least squares of the measured total
+  vertical force against ``m (g + a_com_z)`` over the valid frames;
+* ``valid_frames``: the frames where the feet stand on measured plates only;
+* ``kinematic_baseline``: ``m (g + a_com_z)`` split between the feet in kinematic contact by
+  their distance to the centre of mass's ground projection (in body weights: mass cancels);
+* ``force_metrics``: per-foot and total vertical force RMSE in body weights, peaks, and stance
+  detection agreement;
+* ``compare_chunk`` reads one chunk's artifacts and returns the metric rows and the series
+  ``grf_figure`` draws; ``summarize_chunks`` / ``grf_markdown`` make the per-dataset table.
+
+Arrays are numpy float64, SI units, world frame z up. Body weights (BW): a force divided by
+``m g``, the estimate by its own fitted mass (physfit ``body_mass_kg``), the measurement by the
+plate mass.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from physmotion.body import contacts, skeleton
+from physmotion.evaluation import plausibility as pl
+from physmotion.evaluation.estimation import markdown_table
+from physmotion.fitting.smoothing import butter_lowpass
+from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
+from physmotion.report.plots import (
+    CONTACT_SHADE,
+    FEET,
+    STAGE_COLORS,
+    chunk_title,
+    contact_forces_and_weight,
+    foot_vertical_forces,
+    label_runs,
+    new_figure,
+    run_extent_s,
+    set_figure_title,
+)
+
+GRAVITY = pl.GRAVITY
+
+# --- the segment table ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One body segment: the line from the mean of the ``proximal`` joints to the mean of the
+    ``distal`` joints (indices of physmotion.body.skeleton), its fraction of the body mass and the
+    position of its centre of mass along that line (0 = proximal end, 1 = distal end)."""
+
+    name: str
+    proximal: tuple[int, ...]
+    distal: tuple[int, ...]
+    mass_fraction: float
+    com_fraction: float
+
+
+def _j(*names: str) -> tuple[int, ...]:
+    return tuple(skeleton.JOINT_NAMES.index(n) for n in names)
+
+
+def _sides(name: str, proximal: str, distal: str, mass: float, com: float) -> list[Segment]:
+    return [
+        Segment(f"{s}_{name}", _j(f"{s}_{proximal}"), _j(f"{s}_{distal}"), mass, com)
+        for s in ("left", "right")
+    ]
+
+
+SEGMENTS: tuple[Segment, ...] = (
+    # Dempster (1955) via Winter, Biomechanics and Motor Control of Human Movement (4th ed.,
+    # 2009), Table 4.1: mass fraction, COM from the proximal end. Winter's end points in the
+    # comments; ours are the canonical joints.
+    # head and neck: C7-T1 / ear canal, COM at the ear canal (1.000); ours neck -> head
+    Segment("head_neck", _j("neck"), _j("head"), 0.081, 1.000),
+    # trunk: greater trochanter / glenohumeral joint; ours mid-hips -> mid-shoulders
+    Segment(
+        "trunk", _j("left_hip", "right_hip"), _j("left_shoulder", "right_shoulder"), 0.497, 0.50
+    ),
+    # upper arm: glenohumeral axis / elbow axis
+    *_sides("upper_arm", "shoulder", "elbow", 0.028, 0.436),
+    # forearm: elbow axis / ulnar styloid
+    *_sides("forearm", "elbow", "wrist", 0.016, 0.430),
+    # hand: wrist axis / knuckle II of the middle finger; ours wrist -> hand
+    *_sides("hand", "wrist", "hand", 0.006, 0.506),
+    # thigh: greater trochanter / femoral condyles; ours hip -> knee
+    *_sides("thigh", "hip", "knee", 0.100, 0.433),
+    # leg (shank): femoral condyles / medial malleolus; ours knee -> ankle
+    *_sides("shank", "knee", "ankle", 0.0465, 0.433),
+    # foot: lateral malleolus / head of metatarsal II; ours ankle -> ball of the foot
+    *_sides("foot", "ankle", "foot", 0.0145, 0.50),
+)
+"""The segment table behind ``center_of_mass`` (fractions sum to 1)."""
+
+
+def segment_matrix(segments: Sequence[Segment] = SEGMENTS) -> np.ndarray:
+    """(24,) weight of each joint in the whole-body centre of mass: COM = sum_j w_j p_j.
+
+    Each segment's COM is ``(1 - c) mean(proximal) + c mean(distal)``, weighted by its mass
+    fraction; the weights sum to the table's total mass fraction (1)."""
+    w = np.zeros(skeleton.NUM_JOINTS)
+    for s in segments:
+        w[list(s.proximal)] += s.mass_fraction * (1.0 - s.com_fraction) / len(s.proximal)
+        w[list(s.distal)] += s.mass_fraction * s.com_fraction / len(s.distal)
+    return w
+
+
+def center_of_mass(joints: np.ndarray, segments: Sequence[Segment] = SEGMENTS) -> np.ndarray:
+    """(T, 3) whole-body centre of mass from (T, 24, 3) joint positions (``SEGMENTS``)."""
+    j = np.asarray(joints, dtype=np.float64)
+    if j.ndim != 3 or j.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise ValueError(f"joints {j.shape}, expected (T, {skeleton.NUM_JOINTS}, 3)")
+    w = segment_matrix(segments)
+    return np.einsum("j,tjk->tk", w / w.sum(), j)
+
+
+def com_acceleration(com: np.ndarray, fps: float, lowpass_hz: float | None = None) -> np.ndarray:
+    """(T, 3) centre-of-mass acceleration (m/s^2): central second differences
+    ``(c_(t+1) - 2 c_t + c_(t-1)) fps^2`` at frames 1..T-2, NaN at frames 0 and T-1.
+
+    ``lowpass_hz``: first a zero-phase 4th-order Butterworth low-pass of the positions
+    (physmotion.fitting.smoothing.butter_lowpass; None or 0: none)."""
+    c = np.asarray(com, dtype=np.float64)
+    if lowpass_hz and c.shape[0] >= 3:
+        c = butter_lowpass(c, fps, float(lowpass_hz))
+    acc = np.full(c.shape, np.nan)
+    if c.shape[0] >= 3:
+        acc[1:-1] = (c[2:] - 2.0 * c[1:-1] + c[:-2]) * float(fps) ** 2
+    return acc
+
+
+# --- plate mass, valid frames -----------------------------------------------------------------
+
+
+def plate_mass_kg(
+    total_vertical_N: np.ndarray,
+    com_acc_z: np.ndarray,
+    valid: np.ndarray,
+    gravity: float = GRAVITY,
+) -> float:
+    """The body mass the plates imply: the least-squares ``m`` of ``F_t = m (g + a_t)`` over the
+    ``valid`` frames, ``m = sum F (g + a) / sum (g + a)^2`` (no intercept). NaN without a
+    valid frame."""
+    f = np.asarray(total_vertical_N, dtype=np.float64)
+    x = float(gravity) + np.asarray(com_acc_z, dtype=np.float64)
+    v = np.asarray(valid, dtype=bool) & np.isfinite(f) & np.isfinite(x)
+    den = float((x[v] ** 2).sum())
+    if not v.any() or den <= 0:
+        return float("nan")
+    return float((f[v] * x[v]).sum() / den)
+
+
+def foot_ground_contact(
+    points: np.ndarray,
+    fps: float,
+    height_m: float = pl.CONTACT_HEIGHT_M,
+    speed_mps: float = pl.CONTACT_SPEED_MPS,
+    ground_z: float = 0.0,
+) -> np.ndarray:
+    """(T, 2) bool kinematic contact per foot (left, right): the foot's lowest contact point
+    is less than ``height_m`` above the ground (below it included) and moves slower than
+    ``speed_mps`` (its 3D speed by central differences, one-sided at the ends, as
+    ``physmotion.datasets.ingest.place_ground`` and ``plausibility.point_speeds``)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1:] != (pl.NUM_CONTACTS, 3):
+        raise ValueError(f"contact points {p.shape}, expected (T, {pl.NUM_CONTACTS}, 3)")
+    t = p.shape[0]
+    feet = p.reshape(t, 2, 4, 3)
+    speed = pl.point_speeds(p, fps).reshape(t, 2, 4)
+    lowest = np.argmin(feet[..., 2], axis=-1)[..., None]
+    low_z = np.take_along_axis(feet[..., 2], lowest, axis=-1)[..., 0]
+    low_speed = np.take_along_axis(speed, lowest, axis=-1)[..., 0]
+    return (low_z - ground_z < height_m) & (low_speed < speed_mps)
+
+
+def valid_frames(
+    measured_fz: np.ndarray,
+    on_ground: np.ndarray,
+    stance_force_N: float,
+) -> np.ndarray:
+    """(T,) bool: the frames where the feet touch measured plates (and nothing else).
+
+    Valid where both feet's measured vertical forces are finite, their sum exceeds
+    ``stance_force_N``, and no foot that is on the ground (``on_ground`` (T, 2), from the
+    ground-truth motion) measures ``stance_force_N`` or less: such a foot stands on ground
+    that is not a plate, and the plates miss its load."""
+    f = np.asarray(measured_fz, dtype=np.float64)
+    g = np.asarray(on_ground, dtype=bool)
+    if f.ndim != 2 or f.shape[1] != 2 or g.shape != f.shape:
+        raise ValueError(f"measured forces {f.shape} and ground labels {g.shape}: expected (T, 2)")
+    finite = np.isfinite(f).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        loaded = np.nansum(f, axis=1) > stance_force_N
+        unmeasured = (g & ~(f > stance_force_N)).any(axis=1)
+    return finite & loaded & ~unmeasured
+
+
+# --- the kinematic baseline -------------------------------------------------------------------
+
+
+def foot_centers_xy(points: np.ndarray) -> np.ndarray:
+    """(T, 2, 2) ground position (x, y) of each foot: the mean of its 4 contact points."""
+    p = np.asarray(points, dtype=np.float64)
+    return p[..., :2].reshape(p.shape[0], 2, 4, 2).mean(axis=2)
+
+
+def baseline_split(com_xy: np.ndarray, feet_xy: np.ndarray, in_contact: np.ndarray) -> np.ndarray:
+    """(T, 2) share of the total vertical force carried by each foot (left, right).
+
+    Both feet in contact: ``w_left = d_right / (d_left + d_right)`` with ``d`` a foot's
+    horizontal distance to the centre of mass (the nearer foot carries more; 0.5 each if both
+    distances are 0); one foot: 1 on it; none: 0."""
+    c = np.asarray(com_xy, dtype=np.float64)
+    fx = np.asarray(feet_xy, dtype=np.float64)
+    on = np.asarray(in_contact, dtype=bool)
+    d = np.linalg.norm(fx - c[:, None, :], axis=-1)  # (T, 2)
+    total = d.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        two = np.where(total[:, None] > 0, d[:, ::-1] / total[:, None], 0.5)
+    w = np.where(on, 1.0, 0.0)
+    both = on.all(axis=1)
+    w[both] = two[both]
+    return w
+
+
+def kinematic_baseline(
+    joints: np.ndarray,
+    points: np.ndarray,
+    in_contact: np.ndarray,
+    fps: float,
+    lowpass_hz: float | None = None,
+    gravity: float = GRAVITY,
+) -> np.ndarray:
+    """(T, 2) per-foot vertical force in body weights from the motion's kinematics alone.
+
+    Total ``(g + a_com_z) / g`` (``m (g + a_com_z)`` in units of ``m g``: the mass cancels),
+    with the centre of mass of ``joints`` (``center_of_mass``) and its acceleration
+    (``com_acceleration``, NaN at the end frames), split by ``baseline_split`` between the
+    feet ``in_contact`` (T, 2) at their ``foot_centers_xy`` of ``points`` (T, 8, 3)."""
+    com = center_of_mass(joints)
+    acc = com_acceleration(com, fps, lowpass_hz)
+    total = (float(gravity) + acc[:, 2]) / float(gravity)
+    w = baseline_split(com[:, :2], foot_centers_xy(points), in_contact)
+    return total[:, None] * w
+
+
+# --- metrics ----------------------------------------------------------------------------------
+
+STANCE_NAMES: tuple[str, ...] = ("stance_tp", "stance_fp", "stance_fn", "stance_tn")
+
+
+def rmse(estimate: np.ndarray, reference: np.ndarray, valid: np.ndarray) -> float:
+    """Root mean square of ``estimate - reference`` over the ``valid`` frames (axis 0; every
+    other axis pooled). NaN without a valid frame."""
+    e = np.asarray(estimate, dtype=np.float64)[np.asarray(valid, dtype=bool)]
+    r = np.asarray(reference, dtype=np.float64)[np.asarray(valid, dtype=bool)]
+    if e.size == 0:
+        return float("nan")
+    return float(np.sqrt(np.mean((e - r) ** 2)))
+
+
+def stance_counts(detected: np.ndarray, measured: np.ndarray, valid: np.ndarray) -> dict[str, int]:
+    """True/false positives/negatives of a (T, 2) stance detection against the measured stance
+    (T, 2) over the ``valid`` frames, both feet pooled (positive = stance)."""
+    v = np.asarray(valid, dtype=bool)
+    d = np.asarray(detected, dtype=bool)[v]
+    m = np.asarray(measured, dtype=bool)[v]
+    return {
+        "stance_tp": int((d & m).sum()),
+        "stance_fp": int((d & ~m).sum()),
+        "stance_fn": int((~d & m).sum()),
+        "stance_tn": int((~d & ~m).sum()),
+    }
+
+
+def stance_scores(tp: float, fp: float, fn: float, tn: float) -> dict[str, float]:
+    """Accuracy, precision and recall of stance detection from its counts (NaN where the
+    denominator is 0)."""
+
+    def ratio(a: float, b: float) -> float:
+        return float(a) / float(b) if b > 0 else float("nan")
+
+    return {
+        "stance_accuracy": ratio(tp + tn, tp + fp + fn + tn),
+        "stance_precision": ratio(tp, tp + fp),
+        "stance_recall": ratio(tp, tp + fn),
+    }
+
+
+def _peak(x: np.ndarray, valid: np.ndarray) -> float:
+    v = np.asarray(x, dtype=np.float64)[np.asarray(valid, dtype=bool)]
+    return float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
+
+
+def force_metrics(
+    estimate_bw: np.ndarray,
+    measured_bw: np.ndarray,
+    valid: np.ndarray,
+    detected_stance: np.ndarray | None,
+    measured_stance: np.ndarray,
+) -> dict[str, float]:
+    """The metrics of one method over the ``valid`` frames: vertical GRF RMSE (BW) of the left
+    foot, the right foot, both feet pooled (``grf_rmse_feet_bw`` = sqrt of the mean of the two
+    squares) and the total; the method's peak per foot (BW); stance counts and scores of
+    ``detected_stance`` against ``measured_stance`` (both (T, 2) bool; None: NaN)."""
+    est = np.asarray(estimate_bw, dtype=np.float64)
+    ref = np.asarray(measured_bw, dtype=np.float64)
+    v = np.asarray(valid, dtype=bool)
+    out = {
+        "frames": int(v.sum()),
+        "grf_rmse_left_bw": rmse(est[:, 0], ref[:, 0], v),
+        "grf_rmse_right_bw": rmse(est[:, 1], ref[:, 1], v),
+        "grf_rmse_feet_bw": rmse(est, ref, v),
+        "total_rmse_bw": rmse(est.sum(axis=1), ref.sum(axis=1), v),
+        "peak_left_bw": _peak(est[:, 0], v),
+        "peak_right_bw": _peak(est[:, 1], v),
+    }
+    if detected_stance is None:
+        counts = dict.fromkeys(STANCE_NAMES, float("nan"))
+        out.update(counts)
+        out.update(stance_scores(0, 0, 0, 0))
+    else:
+        counts = stance_counts(detected_stance, measured_stance, v)
+        out.update(counts)
+        out.update(stance_scores(*(counts[k] for k in STANCE_NAMES)))
+    return out
+
+
+# --- one chunk --------------------------------------------------------------------------------
+
+GRF_DEFAULTS: dict[str, float] = {
+    "stance_force_N": 20.0,
+    "contact_height_m": pl.BEST_FORCES_MAX_HEIGHT_M,
+    "contact_speed_mps": 1.0,
+    "com_lowpass_hz": 6.0,
+}
+"""Settings of the comparison (docs/forces.md "Evaluation against force plates"): a measured
+foot is in stance above ``stance_force_N``; a motion's foot is in kinematic contact when its
+lowest contact point is under ``contact_height_m`` above the ground and slower than
+``contact_speed_mps`` (the valid-frame rule on the ground truth, and the baselines);
+``com_lowpass_hz`` low-passes the centre of mass before its second differences (0: none)."""
+MEASURED = "measured"
+BASELINE_KINFIT, BASELINE_GT = "baseline_kinfit", "baseline_gt"
+PHYSFIT = "physfit"
+METRIC_COLUMNS: tuple[str, ...] = (
+    "grf_rmse_left_bw",
+    "grf_rmse_right_bw",
+    "grf_rmse_feet_bw",
+    "total_rmse_bw",
+    "peak_left_bw",
+    "peak_right_bw",
+    "stance_accuracy",
+    "stance_precision",
+    "stance_recall",
+)
+"""The metric columns of a ``grf.tsv`` row, in table order (then the stance counts)."""
+
+
+def _options(options: Mapping[str, Any] | None) -> dict[str, float]:
+    opts = dict(GRF_DEFAULTS)
+    opts.update({k: float(v) for k, v in (options or {}).items() if k in GRF_DEFAULTS})
+    return opts
+
+
+def _contact_points(art: Artifact) -> np.ndarray:
+    """(T, 8, 3) foot-box corners of an artifact's motion (its joints, global rotations and
+    bone lengths; physmotion.body.contacts)."""
+    t = [torch.as_tensor(art.read(n)) for n in ("joints", "global_quat", "bone_lengths")]
+    return contacts.contact_points(*t).numpy()
+
+
+def physics_stance(c: np.ndarray) -> np.ndarray:
+    """(T, 2) bool stance of a physics fit per foot: the largest contact variable ``c`` (eq. 5)
+    of the foot's 4 points exceeds 0.5 (a foot is in contact where any of its points is, as in
+    the plots)."""
+    c = np.asarray(c, dtype=np.float64)
+    if c.ndim != 2 or c.shape[1] != pl.NUM_CONTACTS:
+        raise ValueError(f"contact variable {c.shape}, expected (T, {pl.NUM_CONTACTS})")
+    return c.reshape(c.shape[0], 2, 4).max(axis=2) > 0.5
+
+
+@dataclass
+class ChunkGRF:
+    """One chunk's comparison: the per-frame series the figure draws and the metric rows.
+
+    ``estimates``: method -> (T, 2) vertical force per foot in BW; ``stance``: method -> (T, 2)
+    detected stance; ``measured_bw`` (T, 2) in BW of ``plate_mass_kg``; ``valid`` (T,)."""
+
+    fps: float
+    title: str
+    valid: np.ndarray
+    measured_bw: np.ndarray
+    measured_stance: np.ndarray
+    plate_mass_kg: float
+    estimates: dict[str, np.ndarray]
+    stance: dict[str, np.ndarray]
+    rows: pd.DataFrame
+
+
+def _physics_estimate(art: Artifact, frames: int) -> tuple[np.ndarray, np.ndarray, float]:
+    forces, mass, gravity = contact_forces_and_weight(art, frames)
+    est = foot_vertical_forces(forces) / (mass * gravity)
+    return est, physics_stance(art.read("contact/c")), mass
+
+
+def compare_chunk(
+    ingest: str | os.PathLike,
+    kinfit: str | os.PathLike,
+    physfit: str | os.PathLike,
+    ablations: Mapping[str, str | os.PathLike] | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> ChunkGRF:
+    """Compare one chunk's estimated vertical ground reaction forces with the measured ones.
+
+    Args:
+        ingest: ``ingest.h5`` with the ground-truth motion and ``grf/force`` (T, 2, 3) N.
+        kinfit: ``kinfit.h5``, the physics fit's input motion (its kinematic baseline).
+        physfit: ``physfit.h5`` (``contact/forces``, ``contact/c``, ``body_mass_kg``).
+        ablations: name -> artifact of further physics fits scored like ``physfit``.
+        options: settings (``GRF_DEFAULTS`` keys).
+
+    Rows (``rows``): one per method, ``physfit``, the ablations, ``baseline_kinfit``,
+    ``baseline_gt``, and a row ``measured`` with the measured peaks; every metric over the
+    valid frames (``valid_frames`` with the ground truth's kinematic contact, and frames 1..T-2
+    where the centre-of-mass acceleration exists).
+    """
+    opts = _options(options)
+    gt = Artifact(ingest)
+    fps = gt.fps
+    frames = int(gt.read("joints").shape[0])
+    arts = {BASELINE_KINFIT: Artifact(kinfit), PHYSFIT: Artifact(physfit)}
+    arts.update({name: Artifact(p) for name, p in (ablations or {}).items()})
+    for art in arts.values():
+        if art.fps != fps or int(art.read("joints").shape[0]) != frames:
+            raise ArtifactError(
+                f"{art.path}: {art.read('joints').shape[0]} frames at {art.fps:g} fps do not "
+                f"match {gt.path} ({frames} frames at {fps:g} fps)"
+            )
+    force = gt.read("grf/force")
+    if force.shape != (frames, 2, 3):
+        raise ArtifactError(f"{gt.path}: grf/force {force.shape}, expected ({frames}, 2, 3)")
+    measured_fz = force[..., 2]
+    ground_z = float(gt.config.get("ground_offset_m", 0.0) or 0.0)
+    height, speed = opts["contact_height_m"], opts["contact_speed_mps"]
+    lowpass = opts["com_lowpass_hz"] or None
+
+    gt_joints = gt.read("joints")
+    gt_points = _contact_points(gt)
+    gt_contact = foot_ground_contact(gt_points, fps, height, speed, ground_z)
+    acc = com_acceleration(center_of_mass(gt_joints), fps, lowpass)
+    valid = valid_frames(measured_fz, gt_contact, opts["stance_force_N"]) & np.isfinite(acc[:, 2])
+    mass = plate_mass_kg(np.nansum(measured_fz, axis=1), acc[:, 2], valid)
+    measured_bw = measured_fz / (mass * GRAVITY)
+    with np.errstate(invalid="ignore"):
+        measured_stance = measured_fz > opts["stance_force_N"]
+
+    estimates: dict[str, np.ndarray] = {}
+    stance: dict[str, np.ndarray] = {}
+    masses: dict[str, float] = {}
+    for name in (PHYSFIT, *(ablations or {})):
+        estimates[name], stance[name], masses[name] = _physics_estimate(arts[name], frames)
+    kin = arts[BASELINE_KINFIT]
+    kin_points = _contact_points(kin)
+    stance[BASELINE_KINFIT] = foot_ground_contact(kin_points, fps, height, speed, ground_z)
+    estimates[BASELINE_KINFIT] = kinematic_baseline(
+        kin.read("joints"), kin_points, stance[BASELINE_KINFIT], fps, lowpass
+    )
+    stance[BASELINE_GT] = gt_contact
+    estimates[BASELINE_GT] = kinematic_baseline(gt_joints, gt_points, gt_contact, fps, lowpass)
+
+    meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
+    rows = []
+    for name, est in estimates.items():
+        row = {**meta, "method": name, "fps": fps, "chunk_frames": frames}
+        row.update(force_metrics(est, measured_bw, valid, stance[name], measured_stance))
+        row["mass_kg"] = masses.get(name, float("nan"))
+        row["plate_mass_kg"] = mass
+        rows.append(row)
+    row = {**meta, "method": MEASURED, "fps": fps, "chunk_frames": frames}
+    row.update(force_metrics(measured_bw, measured_bw, valid, None, measured_stance))
+    row.update({m: float("nan") for m in METRIC_COLUMNS if "rmse" in m})
+    row.update(mass_kg=mass, plate_mass_kg=mass)
+    rows.append(row)
+    return ChunkGRF(
+        fps=fps,
+        title=chunk_title(gt),
+        valid=valid,
+        measured_bw=measured_bw,
+        measured_stance=measured_stance,
+        plate_mass_kg=mass,
+        estimates=estimates,
+        stance=stance,
+        rows=pd.DataFrame(rows),
+    )
+
+
+# --- the figure -------------------------------------------------------------------------------
+
+METHOD_STYLES: dict[str, dict[str, Any]] = {
+    MEASURED: {"color": "black", "lw": 2.2, "label": "measured (force plates)"},
+    PHYSFIT: {"color": STAGE_COLORS["physfit"], "lw": 1.6, "label": "physics fit"},
+    BASELINE_KINFIT: {
+        "color": STAGE_COLORS["kinfit"],
+        "lw": 1.3,
+        "ls": "--",
+        "label": "kinematic baseline (kinematic fit)",
+    },
+    BASELINE_GT: {
+        "color": "tab:gray",
+        "lw": 1.3,
+        "ls": ":",
+        "label": "kinematic baseline (ground-truth motion)",
+    },
+}
+ABLATION_COLOR = "tab:pink"
+"""Physics-fit ablations (any other method), dash-dotted."""
+_STRIPS = ((MEASURED, -0.26, "black"), (PHYSFIT, -0.14, STAGE_COLORS["physfit"]))
+_STRIP_HEIGHT = 0.09
+_STRIP_LABELS = {MEASURED: "measured stance (strip)", PHYSFIT: "physics-fit stance (strip)"}
+
+
+def _style(name: str) -> dict[str, Any]:
+    return METHOD_STYLES.get(name, {"color": ABLATION_COLOR, "lw": 1.2, "ls": "-.", "label": name})
+
+
+def grf_figure(chunk: ChunkGRF) -> Figure:
+    """Vertical ground reaction force over time in body weights: left foot, right foot and
+    both together; measured, physics fit (and ablations), the kinematic baselines. Frames not
+    scored (``valid`` False) are shaded; under each foot's curves two strips mark the measured
+    stance (force above the threshold) and the physics fit's stance (``physics_stance``)."""
+    t = np.arange(chunk.valid.shape[0]) / chunk.fps
+    frames = len(t)
+    series = {MEASURED: chunk.measured_bw, **chunk.estimates}
+    fig = new_figure(13, 9.5)
+    axes = fig.subplots(3, 1, sharex=True)
+    top = 1.2
+    for est in series.values():
+        with np.errstate(invalid="ignore"):
+            top = max(top, 1.08 * float(np.nanmax(est.sum(axis=1), initial=0.0)))
+    for i, ax in enumerate(axes):
+        label: str | None = "not scored (off the plates)"
+        for start, stop in label_runs(~chunk.valid):
+            lo, hi = run_extent_s(start, stop, frames, chunk.fps)
+            ax.axvspan(lo, hi, label=label, gid="invalid", **CONTACT_SHADE)
+            label = None
+        for name, est in series.items():
+            y = est[:, i] if i < 2 else est.sum(axis=1)
+            ax.plot(t, y, **_style(name))
+        ax.axhline(1.0, color="black", lw=0.8, ls="--", alpha=0.6)
+        if i < 2:
+            for name, y0, color in _STRIPS:
+                mask = chunk.measured_stance[:, i] if name == MEASURED else chunk.stance[name][:, i]
+                spans = [
+                    run_extent_s(a, b, frames, chunk.fps) for a, b in label_runs(np.asarray(mask))
+                ]
+                ax.broken_barh(
+                    [(lo, hi - lo) for lo, hi in spans],
+                    (y0, _STRIP_HEIGHT),
+                    color=color,
+                    gid=f"stance_{name}",
+                )
+            ax.set_title(f"{FEET[i]} foot", loc="left")
+            ax.set_ylim(-0.3, top)
+        else:
+            ax.set_title("both feet (total)", loc="left")
+            ax.set_ylim(-0.05, top)
+        ax.set_ylabel("vertical force (BW)")
+        ax.grid(alpha=0.3)
+        ax.set_xlim(t[0], t[-1] if frames > 1 else t[0] + 1.0 / chunk.fps)
+    handles, labels = axes[0].get_legend_handles_labels()
+    for name, _, color in _STRIPS:
+        handles.append(Patch(color=color))
+        labels.append(_STRIP_LABELS[name])
+    axes[0].legend(
+        handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9
+    )
+    axes[-1].set_xlabel("time (s)")
+    set_figure_title(
+        fig,
+        chunk.title,
+        f"vertical ground reaction force (body weights; measured: plate mass "
+        f"{chunk.plate_mass_kg:.1f} kg)",
+    )
+    return fig
+
+
+# --- per-dataset table ------------------------------------------------------------------------
+
+METHOD_ORDER: tuple[str, ...] = (PHYSFIT, BASELINE_KINFIT, BASELINE_GT, MEASURED)
+
+
+def summarize_chunks(per_chunk: pd.DataFrame) -> pd.DataFrame:
+    """Per split and method, over the chunks: RMSEs pooled (the root of the frame-weighted
+    mean of the squares, i.e. the RMSE over all valid frames of the split), peaks and masses
+    frame-weighted means of the chunks', stance scores from the summed counts; ``frames`` the
+    valid frames, ``chunks`` the chunks behind each row."""
+    out = []
+    for (split, method), g in per_chunk.groupby(["split", "method"], sort=False):
+        w = g["frames"].to_numpy(dtype=float)
+        row: dict[str, Any] = {"split": split, "method": method}
+        for m in METRIC_COLUMNS:
+            if m.startswith("stance_"):
+                continue
+            v = g[m].to_numpy(dtype=float)
+            ok = np.isfinite(v) & (w > 0)
+            if not ok.any():
+                row[m] = float("nan")
+            elif "rmse" in m:
+                row[m] = float(np.sqrt(np.average(v[ok] ** 2, weights=w[ok])))
+            else:
+                row[m] = float(np.average(v[ok], weights=w[ok]))
+        counts = {k: float(g[k].sum(min_count=1)) for k in STANCE_NAMES}
+        row.update(stance_scores(*(np.nan_to_num(counts[k]) for k in STANCE_NAMES)))
+        for m in ("mass_kg", "plate_mass_kg"):
+            v = g[m].to_numpy(dtype=float)
+            ok = np.isfinite(v) & (w > 0)
+            row[m] = float(np.average(v[ok], weights=w[ok])) if ok.any() else float("nan")
+        row.update(counts)
+        row["frames"] = int(w.sum())
+        row["chunks"] = len(g)
+        out.append(row)
+    summary = pd.DataFrame(out)
+    if summary.empty:
+        return summary
+    known = {m: i for i, m in enumerate(METHOD_ORDER)}
+    summary["_split"] = summary["split"].map(lambda s: (s != "val", s))
+    summary["_method"] = summary["method"].map(lambda m: (known.get(m, 0.5), m))
+    summary = summary.sort_values(["_split", "_method"]).drop(columns=["_split", "_method"])
+    return summary.reset_index(drop=True)
+
+
+def grf_markdown(
+    summary: pd.DataFrame, dataset: str, fps: float, options: Mapping[str, Any] | None = None
+) -> str:
+    """The Markdown of ``tables/grf.md``: a definitions paragraph, then one table per split
+    (val first)."""
+    opts = _options(options)
+    lines = [f"# Ground reaction forces: dataset `{dataset}`, {fps:g} fps", ""]
+    lines.append(
+        "Estimated vs measured vertical ground reaction force per foot, in body weights (BW): "
+        "a physics fit's forces (the sum of `contact/forces` z over the foot's 4 points) over "
+        "its own m g (`body_mass_kg`), the measured forces over the m g of the mass the plates "
+        "imply (`plate_mass_kg`: least squares of the measured total against m (g + a_com) of "
+        "the ground-truth motion). Kinematic baselines: m (g + a_com_z) from the centre of mass "
+        "of the motion (Dempster's segment table via Winter) split between the feet in "
+        "kinematic contact by their distance to the centre of mass's ground projection (the "
+        "nearer foot carries more), `baseline_kinfit` from the physics fit's input motion, "
+        "`baseline_gt` from the ground truth. Scored frames (`frames`): both feet measured, "
+        f"total above {opts['stance_force_N']:g} N, and no foot on the ground (ground truth: "
+        f"lowest contact point under {opts['contact_height_m']:g} m, slower than "
+        f"{opts['contact_speed_mps']:g} m/s) that the plates measure at "
+        f"{opts['stance_force_N']:g} N or less (it stands off the plates). RMSE over those "
+        "frames (`grf_rmse_feet_bw`: both feet pooled); peaks: the largest force of the "
+        "method over them (row `measured`: the plates'); stance: the method's contact "
+        "(physics fit: any point's contact variable c > 0.5; baselines: kinematic contact) "
+        f"against measured force > {opts['stance_force_N']:g} N, both feet pooled. "
+        "Chunk means: RMSE pooled over frames, peaks and masses frame-weighted "
+        "(docs/forces.md)."
+    )
+    cols = ["method", "frames", *METRIC_COLUMNS, "mass_kg", "plate_mass_kg"]
+    fmt = {m: 3 for m in METRIC_COLUMNS} | {"mass_kg": 1, "plate_mass_kg": 1}
+    for split in summary["split"].unique():
+        t = summary[summary["split"] == split].rename(columns={"method": "stage"})
+        lines += ["", f"## split `{split}` ({int(t['chunks'].max())} chunk(s))", ""]
+        table = markdown_table(t, ["stage", *cols[1:]], fmt)
+        table[0] = table[0].replace("| stage |", "| method |", 1)
+        lines += table
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,2 @@
+"""The keypoints stage: keypoint layouts, left/right flips, simulated, precomputed and video
+detections."""

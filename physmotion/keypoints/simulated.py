@@ -1,0 +1,859 @@
+"""Simulated monocular pose detections: ground-truth motion -> what a pose network outputs.
+
+The ``keypoints`` stage with backend ``simulated`` (paper section 3.1: a per-frame network gives
+2D keypoints in pixels and 3D keypoints in camera coordinates, root-relative and up to scale).
+A static virtual camera (:mod:`physmotion.cameras.camera`) looks at the ground-truth motion and a
+seeded noise model turns the exact projection into detections. Every component is a parameter
+of :class:`NoiseParams`; zero disables it. Presets (see docs/keypoints.md for the tables and
+the calibration):
+
+* ``hmr``: an HMR-class per-frame network, calibrated so that the raw IK of its 3D keypoints
+  has an MPJPE of about 78 mm and an e_smooth of about 9 mm at 50 fps, 11.5 mm at 25 fps
+  (paper Table 3, HMR: 78.9 / 11.2 at 25 fps).
+* ``blazepose``: derived from the measured model ``resources/noise/blazepose_noise_model.json``
+  (BlazePose on the Pose2Sim demo, by the shared data team) by :func:`blazepose_params`.
+
+Noise model, per component (2D in units of the person's image height ``h``, 3D in metres):
+
+* 2D, per keypoint and image coordinate: a per-sequence bias, an AR(1) drift (correlation
+  time, stationary sigma, Gaussian/jump mixture innovations), white jitter; a common-mode share
+  of the slow part, correlation between a keypoint and its parent; per-joint multipliers.
+* 3D: per-sequence bone-length bias (left/right symmetric; equivalent to FK of the GT rotations
+  with biased lengths); limb-direction perturbations of every bone, a bias plus an AR(1) drift,
+  applied along the kinematic chain so bone lengths stay exact; per-joint drift and white
+  noise; the depth (camera z) component of all 3D noise multiplied by ``depth_factor_3d``; a
+  constant per-sequence rotation of the 3D frame; a per-frame scale error (AR(1)).
+* Outliers / occlusions: bursts per keypoint (a two-state renewal process) in which the
+  keypoint is displaced (2D and 3D) and its confidence is low.
+* Whole-body left/right label flips (rate per second, duration): left and right keypoints swap
+  (``skeleton.MIRROR``) in 2D, 3D and confidence, with their normal (high) confidence.
+* Confidence: high (``confidence_range``) and mildly anti-correlated with the 2D error; 0 for
+  keypoints outside the image or behind the camera.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.signal import lfilter
+
+from physmotion.body import skeleton
+from physmotion.cameras.camera import (
+    DEFAULT_CAMERA,
+    Camera,
+    camera_artifact_datasets,
+    camera_from_config,
+    in_image,
+    project_camera,
+    world_to_camera,
+    world_to_camera_direction,
+)
+from physmotion.errors import InputError, reject_unknown_keys
+from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
+
+_LOG = logging.getLogger(__name__)
+
+#: The bundled measured BlazePose noise model (a copy of shared/data/video's; see its _source).
+BLAZEPOSE_MODEL_PATH = (
+    Path(__file__).resolve().parents[2] / "resources" / "noise" / "blazepose_noise_model.json"
+)
+
+BACKENDS: tuple[str, ...] = ("simulated",)
+
+_PARENTS = np.array(skeleton.PARENTS)
+_MIRROR = np.array(skeleton.MIRROR)
+_J = skeleton.NUM_JOINTS
+_B = skeleton.NUM_BONES
+
+
+def _per_joint(groups: Mapping[str, float], default: float = 1.0) -> tuple[float, ...]:
+    """A (24,) tuple from values per joint-name group (``knee`` -> left_knee, right_knee)."""
+    out = []
+    for name in skeleton.JOINT_NAMES:
+        base = name.removeprefix("left_").removeprefix("right_")
+        out.append(float(groups.get(base, default)))
+    return tuple(out)
+
+
+def _per_bone(groups: Mapping[str, float], default: float = 1.0) -> tuple[float, ...]:
+    """A (23,) tuple per bone (indexed by child joint) from values per child-joint group."""
+    return _per_joint(groups, default)[1:]
+
+
+# Relative 2D error of each keypoint, from the measured BlazePose per-joint multipliers (nose ->
+# head, foot_index -> ball of the foot, shoulders -> neck and collars, hips -> pelvis and
+# spine; the hands are not measured and take the foot_index value).
+JOINT_MULTIPLIER_2D: tuple[float, ...] = _per_joint(
+    {
+        "pelvis": 0.9, "hip": 0.9, "spine1": 0.9, "spine2": 0.9, "spine3": 0.85,
+        "knee": 0.9, "ankle": 0.95, "foot": 1.1, "neck": 0.85, "collar": 0.85, "head": 1.2,
+        "shoulder": 0.85, "elbow": 1.0, "wrist": 1.05, "hand": 1.1,
+    }
+)  # fmt: skip
+
+# Measured mean bone-direction errors of BlazePose 3D (degrees) per bone (child joint): hip
+# line, torso side, shoulder line, thigh, shank, foot, upper arm, forearm (hands: forearm).
+BLAZEPOSE_BONE_DIRECTION_DEG: tuple[float, ...] = _per_bone(
+    {
+        "hip": 19.0, "spine1": 8.5, "spine2": 8.5, "spine3": 8.5, "neck": 8.5, "head": 8.5,
+        "collar": 7.8, "shoulder": 7.8, "knee": 12.0, "ankle": 14.0, "foot": 34.0,
+        "elbow": 18.0, "wrist": 24.0, "hand": 24.0,
+    }
+)  # fmt: skip
+
+
+def _bone_direction_multiplier(deg: tuple[float, ...]) -> tuple[float, ...]:
+    d = np.asarray(deg, dtype=np.float64)
+    return tuple(float(v) for v in d / d.mean())
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Every parameter of the detection noise model; zero disables a component.
+
+    2D quantities (suffix ``_h``) are fractions of the person's image height ``h`` (the median
+    over frames of the vertical extent of the exact 2D joint projection, about the nose-to-foot
+    height), per image coordinate; they are converted to pixels with the simulated person's
+    ``h``. 3D quantities are metres (``_m``) or radians (``_rad``) in camera axes. Correlation
+    times (``_tau_s``) are seconds, rates per second (``_hz``), so every preset works at any
+    fps. An AR(1) process with correlation time tau has lag-1 autocorrelation
+    ``exp(-1 / (fps tau))``; tau 0 makes it white.
+    """
+
+    # -- 2D keypoints (fractions of h, per coordinate) --
+    white_2d_h: float = 0.0
+    bias_2d_h: float = 0.0
+    drift_2d_h: float = 0.0
+    drift_tau_2d_s: float = 0.1
+    drift_jump_rate_2d_hz: float = 0.0
+    drift_jump_fraction_2d: float = 0.0
+    common_mode_2d: float = 0.0
+    adjacent_corr_2d: float = 0.0
+    joint_multiplier_2d: tuple[float, ...] = (1.0,) * _J
+    # -- 3D keypoints (camera frame) --
+    bone_ratio_mean: tuple[float, ...] = (1.0,) * _B
+    bone_ratio_sigma: float = 0.0
+    dir_bias_rad: float = 0.0
+    dir_drift_rad: float = 0.0
+    dir_tau_s: float = 0.1
+    dir_jump_rate_hz: float = 0.0
+    dir_jump_fraction: float = 0.0
+    dir_multiplier: tuple[float, ...] = (1.0,) * _B
+    joint_white_3d_m: float = 0.0
+    joint_drift_3d_m: float = 0.0
+    joint_tau_3d_s: float = 0.1
+    depth_factor_3d: float = 1.0
+    frame_rotation_sigma_deg: float = 0.0
+    scale_sigma: float = 0.0
+    scale_tau_s: float = 0.0
+    scale_bias_sigma: float = 0.0
+    # -- outliers / occlusions --
+    outlier_rate: float = 0.0
+    outlier_burst_s: float = 0.1
+    outlier_median_h: float = 0.07
+    outlier_p90_h: float = 0.17
+    outlier_confidence: tuple[float, float] = (0.05, 0.3)
+    # -- whole-body left/right flips --
+    flip_rate_hz: float = 0.0
+    flip_duration_s: float = 0.3
+    # -- confidence of normal keypoints --
+    confidence_range: tuple[float, float] = (0.7, 1.0)
+    confidence_error_slope: float = 1.0
+    confidence_sigma: float = 0.05
+
+    def __post_init__(self) -> None:
+        checks = {
+            "joint_multiplier_2d": _J,
+            "bone_ratio_mean": _B,
+            "dir_multiplier": _B,
+            "outlier_confidence": 2,
+            "confidence_range": 2,
+        }
+        for name, n in checks.items():
+            value = getattr(self, name)
+            if len(value) != n:
+                raise InputError(f"keypoints.noise.{name}: expected {n} values, got {len(value)}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if not all(math.isfinite(float(v)) for v in values):
+                raise InputError(f"keypoints.noise.{f.name}: must be finite, got {value}")
+            if f.name not in ("bone_ratio_mean",) and any(float(v) < 0 for v in values):
+                raise InputError(f"keypoints.noise.{f.name}: must be >= 0, got {value}")
+        for name in ("drift_jump_fraction_2d", "dir_jump_fraction", "common_mode_2d"):
+            if getattr(self, name) > 1:
+                raise InputError(f"keypoints.noise.{name}: must be in [0, 1]")
+        if self.adjacent_corr_2d > 0.5:
+            raise InputError("keypoints.noise.adjacent_corr_2d: must be in [0, 0.5]")
+        if self.outlier_rate >= 1:
+            raise InputError("keypoints.noise.outlier_rate: must be in [0, 1)")
+        if self.outlier_p90_h < self.outlier_median_h:
+            raise InputError("keypoints.noise.outlier_p90_h: must be >= outlier_median_h")
+        if min(self.bone_ratio_mean) <= 0:
+            raise InputError("keypoints.noise.bone_ratio_mean: must be > 0")
+        for name in ("outlier_confidence", "confidence_range"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi <= 1:
+                raise InputError(f"keypoints.noise.{name}: need 0 <= low <= high <= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values (tuples as lists)."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+
+#: The HMR-class preset (calibration: docs/keypoints.md).
+HMR = NoiseParams(
+    white_2d_h=0.006,
+    bias_2d_h=0.007,
+    drift_2d_h=0.010,
+    drift_tau_2d_s=0.08,
+    common_mode_2d=0.1,
+    adjacent_corr_2d=0.3,
+    joint_multiplier_2d=JOINT_MULTIPLIER_2D,
+    bone_ratio_sigma=0.05,
+    dir_bias_rad=0.12,
+    dir_drift_rad=0.06,
+    dir_tau_s=0.6,
+    dir_multiplier=_bone_direction_multiplier(BLAZEPOSE_BONE_DIRECTION_DEG),
+    joint_white_3d_m=0.0025,
+    joint_drift_3d_m=0.0,
+    joint_tau_3d_s=0.1,
+    depth_factor_3d=2.0,
+    frame_rotation_sigma_deg=4.0,
+    scale_sigma=0.02,
+    scale_tau_s=0.05,
+    scale_bias_sigma=0.02,
+    outlier_rate=0.01,
+    outlier_burst_s=0.1,
+    outlier_median_h=0.07,
+    outlier_p90_h=0.17,
+)
+
+# Calibrated constants of the BlazePose mapping (docs/keypoints.md, "Calibration"): the mean
+# over bones of the per-axis sigma of the bone-direction perturbation (rad), set so the raw 3D
+# MPJPE matches the measured 115 mm; its correlation time (s), set so the simulated lag-1
+# autocorrelation of the bone-direction errors matches the measured 0.86 at 60 fps; the
+# per-joint 3D drift (m), set so the bone-length std over time matches the measured ~20 mm
+# (the measured per-joint AR(1) sigmas, 35/35/95 mm, are carried by the bone-direction
+# perturbations here, as the model's note recommends).
+BLAZEPOSE_DIR_SIGMA_RAD = 0.13
+BLAZEPOSE_DIR_TAU_S = 0.4
+BLAZEPOSE_JOINT_DRIFT_M = 0.003
+# Not measured (one subject, one clip): the per-sequence random spread of the bone-length
+# ratios about the measured mean ratios (``bone_ratio_mean``), a project choice.
+BLAZEPOSE_BONE_RATIO_SIGMA = 0.03
+# Not measured: the mean duration of an outlier burst (s).
+BLAZEPOSE_OUTLIER_BURST_S = 0.1
+
+
+def blazepose_params(path: str | os.PathLike = BLAZEPOSE_MODEL_PATH) -> NoiseParams:
+    """The ``blazepose`` preset, mapped from the measured model's generating parameters.
+
+    Mapping (the model's units: 2D fractions of h per coordinate at 60 fps; 3D mm at 60 fps):
+
+    * rho at 60 fps -> correlation time ``tau = -1 / (60 ln rho)`` (fps-free);
+    * jump probability per frame p at 60 fps -> rate ``60 p`` per second; the jumps' share of
+      the innovation variance ``p s_jump^2 / (sigma^2 (1 - rho^2))`` is kept;
+    * 3D per-joint clip bias vs AR(1) variance sets the bias/drift split of the bone-direction
+      perturbations, whose per-bone size follows the measured bone-direction errors;
+    * the per-frame scale (std, lag-1 autocorrelation), global scale spread, frame rotation,
+      depth/lateral ratio, bone-length ratios, outliers and flips are taken as measured.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: the BlazePose noise model is missing (bundled resource)")
+    with path.open() as fh:
+        m = json.load(fh)
+    fps0 = 60.0
+    d2, d3 = m["2d"], m["3d"]
+
+    def tau(rho: float) -> float:
+        return -1.0 / (fps0 * math.log(rho))
+
+    def jump_fraction(sigma: float, rho: float, p: float, s_jump: float) -> float:
+        return min(1.0, p * s_jump**2 / (sigma**2 * (1.0 - rho**2)))
+
+    inn2 = d2["ar1_innovations"]
+    rho2 = float(d2["ar1_rho_at_60fps"])
+    inn3 = d3["ar1_innovations"]
+    rho3 = np.asarray(d3["ar1_rho_at_60fps_xyz"], dtype=np.float64)
+    sig3 = np.asarray(d3["ar1_stationary_sigma_xyz"], dtype=np.float64)
+    jump3 = np.asarray(inn3["jump_sigma_xyz"], dtype=np.float64)
+    frac3 = float(
+        np.mean([jump_fraction(s, r, inn3["jump_prob_per_frame"], j)
+                 for s, r, j in zip(sig3, rho3, jump3, strict=True)])
+    )  # fmt: skip
+    bias3 = np.asarray(d3["per_joint_clip_bias_sigma_xyz"], dtype=np.float64)
+    bias_share = float((bias3**2).sum() / ((bias3**2).sum() + (sig3**2).sum()))
+    ratios = d3["bone_length_ratio_mono_over_gt"]
+    bone_ratio = _per_bone(
+        {
+            "knee": ratios["thigh"], "ankle": ratios["shank"],
+            "elbow": ratios["upper_arm"], "wrist": ratios["forearm"],
+        }
+    )  # fmt: skip
+    dirs = d3["bone_direction_error_deg_mostly_out_of_plane"]
+    dir_deg = _per_bone(
+        {
+            "hip": dirs["hip_line"], "spine1": dirs["torso_side"], "spine2": dirs["torso_side"],
+            "spine3": dirs["torso_side"], "neck": dirs["torso_side"], "head": dirs["torso_side"],
+            "collar": dirs["shoulder_line"], "shoulder": dirs["shoulder_line"],
+            "knee": dirs["thigh"], "ankle": dirs["shank"], "foot": dirs["foot"],
+            "elbow": dirs["upper_arm"], "wrist": dirs["forearm"], "hand": dirs["forearm"],
+        }
+    )  # fmt: skip
+    out = d2["outliers"]
+    flip = d2["left_right_flip"]
+    return NoiseParams(
+        white_2d_h=float(d2["white_sigma"]),
+        bias_2d_h=float(d2["per_joint_clip_bias_sigma"]),
+        drift_2d_h=float(d2["ar1_stationary_sigma"]),
+        drift_tau_2d_s=tau(rho2),
+        drift_jump_rate_2d_hz=fps0 * float(inn2["jump_prob_per_frame"]),
+        drift_jump_fraction_2d=jump_fraction(
+            d2["ar1_stationary_sigma"], rho2, inn2["jump_prob_per_frame"], inn2["jump_sigma"]
+        ),
+        common_mode_2d=float(d2["rigid_common_mode_variance_fraction"]),
+        adjacent_corr_2d=min(
+            0.5,
+            (d2["adjacent_joint_error_corr"] - d2["rigid_common_mode_variance_fraction"])
+            / (1.0 - d2["rigid_common_mode_variance_fraction"]),
+        ),
+        joint_multiplier_2d=JOINT_MULTIPLIER_2D,
+        bone_ratio_mean=bone_ratio,
+        bone_ratio_sigma=BLAZEPOSE_BONE_RATIO_SIGMA,
+        dir_bias_rad=BLAZEPOSE_DIR_SIGMA_RAD * math.sqrt(bias_share),
+        dir_drift_rad=BLAZEPOSE_DIR_SIGMA_RAD * math.sqrt(1.0 - bias_share),
+        dir_tau_s=BLAZEPOSE_DIR_TAU_S,
+        dir_jump_rate_hz=fps0 * float(inn3["jump_prob_per_frame"]),
+        dir_jump_fraction=frac3,
+        dir_multiplier=_bone_direction_multiplier(dir_deg),
+        joint_white_3d_m=float(d3["white_sigma"]) / 1000.0,
+        joint_drift_3d_m=BLAZEPOSE_JOINT_DRIFT_M,
+        joint_tau_3d_s=float(np.mean([tau(r) for r in rho3[:2]])),
+        depth_factor_3d=float(d3["depth_over_lateral_rms"]),
+        frame_rotation_sigma_deg=float(d3["frame_rotation_offset_deg"]) / math.sqrt(math.pi / 2),
+        scale_sigma=float(d3["per_frame_scale_std"]),
+        scale_tau_s=tau(float(d3["per_frame_scale_lag1_autocorr"])),
+        scale_bias_sigma=float(d3["global_scale_spread"]),
+        outlier_rate=float(out["rate"]),
+        outlier_burst_s=BLAZEPOSE_OUTLIER_BURST_S,
+        outlier_median_h=float(out["magnitude_median"]),
+        outlier_p90_h=float(out["magnitude_p90"]),
+        outlier_confidence=(0.05, 0.5),
+        flip_rate_hz=float(flip["whole_body_episodes_per_view_second"]),
+        flip_duration_s=float(flip["episode_duration_s"]),
+    )
+
+
+PRESETS: tuple[str, ...] = ("hmr", "blazepose")
+
+
+def noise_params(preset: str, overrides: Mapping[str, Any] | None = None) -> NoiseParams:
+    """The parameters of ``preset`` with ``overrides`` (``keypoints.noise``) applied.
+
+    Unknown presets or override keys are an ``InputError`` naming them; list values become
+    tuples (per-joint/per-bone arrays).
+    """
+    if preset == "hmr":
+        base = HMR
+    elif preset == "blazepose":
+        base = blazepose_params()
+    else:
+        raise InputError(
+            f"keypoints.preset: unknown preset '{preset}' (known: {', '.join(PRESETS)})"
+        )
+    overrides = dict(overrides or {})
+    known = {f.name for f in dataclasses.fields(NoiseParams)}
+    reject_unknown_keys(overrides, known, "keypoints.noise")
+    clean: dict[str, Any] = {}
+    for key, value in overrides.items():
+        default = getattr(base, key)
+        if isinstance(default, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise InputError(f"keypoints.noise.{key}: expected a list of {len(default)}")
+            clean[key] = tuple(float(v) for v in value)
+        else:
+            if isinstance(value, (list, tuple, dict)):
+                raise InputError(f"keypoints.noise.{key}: expected a number, got {value!r}")
+            clean[key] = float(value)
+    return dataclasses.replace(base, **clean)
+
+
+# ---------------------------------------------------------------------------------------------
+# Random processes
+# ---------------------------------------------------------------------------------------------
+
+
+def sequence_rng(seed: int, name: str) -> np.random.Generator:
+    """A generator seeded by the config ``seed`` and a stable hash of a sequence/chunk name."""
+    digest = hashlib.sha256(name.encode("utf-8")).digest()
+    return np.random.default_rng([int(seed), int.from_bytes(digest[:8], "little")])
+
+
+def ar1_rho(tau_s: float, fps: float) -> float:
+    """Lag-1 autocorrelation ``exp(-dt / tau)`` of an AR(1) process; 0 for tau <= 0 (white)."""
+    return math.exp(-1.0 / (fps * tau_s)) if tau_s > 0 else 0.0
+
+
+def ar1_process(
+    rng: np.random.Generator,
+    shape: tuple[int, ...],
+    sigma: float | np.ndarray,
+    tau_s: float,
+    fps: float,
+    jump_rate_hz: float = 0.0,
+    jump_fraction: float = 0.0,
+) -> np.ndarray:
+    """A stationary AR(1) process along axis 0, ``x_t = rho x_(t-1) + e_t``.
+
+    ``rho = exp(-1 / (fps tau_s))``; the stationary standard deviation is ``sigma`` (which may
+    broadcast against the trailing dimensions). The innovations are a mixture: with
+    probability ``p = 1 - exp(-jump_rate_hz / fps)`` per element a rare large jump that carries
+    ``jump_fraction`` of the innovation variance, otherwise a small Gaussian step: mostly smooth
+    with occasional jumps (heavy-tailed increments), as measured for BlazePose. ``x_0`` is drawn
+    from the stationary variance, so the process is stationary from frame 0. Draws nothing when
+    ``sigma`` is zero; the Gaussian part uses the same draws with or without jumps.
+    """
+    sigma = np.asarray(sigma, dtype=np.float64)
+    if not np.any(sigma > 0) or shape[0] == 0:
+        return np.zeros(shape)
+    z = rng.standard_normal(shape)
+    rho = ar1_rho(tau_s, fps)
+    var_innov = 1.0 - rho * rho
+    p = 1.0 - math.exp(-jump_rate_hz / fps) if jump_rate_hz > 0 and jump_fraction > 0 else 0.0
+    if p > 0:
+        small = math.sqrt((1.0 - jump_fraction) * var_innov / (1.0 - p))
+        big = math.sqrt(jump_fraction * var_innov / p)
+        u = rng.random(shape)
+        zj = rng.standard_normal(shape)
+        e = np.where(u < p, big * zj, small * z)
+    else:
+        e = math.sqrt(var_innov) * z
+    e[0] = z[0]
+    x = lfilter([1.0], [1.0, -rho], e, axis=0) if rho > 0 else e
+    return sigma * x
+
+
+def burst_mask(
+    rng: np.random.Generator, n_frames: int, n_channels: int, mean_on: float, mean_off: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Alternating on/off episodes per channel (a two-state renewal process), vectorised.
+
+    Episode lengths are geometric: "on" with mean ``mean_on`` frames (at least 1), "off" with
+    mean ``mean_off`` frames; the first state is drawn with the stationary on-probability.
+
+    Returns:
+        mask (T, C) bool and episode (T, C) int: a running index of the on-episode (unique over
+        all channels), -1 where off.
+    """
+    mask = np.zeros((n_frames, n_channels), dtype=bool)
+    episode = np.full((n_frames, n_channels), -1, dtype=np.int64)
+    if mean_on <= 0 or n_frames == 0:
+        return mask, episode
+    mean_on = max(1.0, float(mean_on))
+    mean_off = max(0.0, float(mean_off))
+    p_on = mean_on / (mean_on + mean_off)
+    cycles = math.ceil(1.5 * n_frames / (mean_on + mean_off)) + 8
+    next_id = 0
+    for c in range(n_channels):
+        while True:
+            on = rng.geometric(1.0 / mean_on, size=cycles)
+            off = rng.geometric(1.0 / (mean_off + 1.0), size=cycles) - 1
+            if rng.random() < p_on:  # start inside an episode
+                off[0] = 0
+            lengths = np.stack([off, on], axis=1).ravel()
+            if lengths.sum() >= n_frames:
+                break
+            cycles *= 2
+        ids = np.stack([np.full(cycles, -1), next_id + np.arange(cycles)], axis=1).ravel()
+        episode[:, c] = np.repeat(ids, lengths)[:n_frames]
+        next_id += cycles
+    mask = episode >= 0
+    return mask, episode
+
+
+def _adjacent_mix(noise: np.ndarray, corr: float) -> np.ndarray:
+    """Mix each joint's noise (axis 1) with its parent's: correlation ``corr``, same variance."""
+    if corr <= 0:
+        return noise
+    k = (1.0 - math.sqrt(1.0 - 4.0 * corr * corr)) / (2.0 * corr)
+    out = noise.copy()
+    out[:, 1:] = (noise[:, 1:] + k * noise[:, _PARENTS[1:]]) / math.sqrt(1.0 + k * k)
+    return out
+
+
+def _normal(rng: np.random.Generator, shape: tuple[int, ...], sigma: float) -> np.ndarray:
+    """``sigma`` times standard normal draws; zeros (and no draws) when ``sigma`` is 0."""
+    return sigma * rng.standard_normal(shape) if sigma > 0 else np.zeros(shape)
+
+
+def _random_unit(rng: np.random.Generator, shape: tuple[int, ...], dim: int) -> np.ndarray:
+    v = rng.standard_normal((*shape, dim))
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix of an axis-angle vector (Rodrigues)."""
+    theta = float(np.linalg.norm(rotvec))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = rotvec / theta
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * (kx @ kx)
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulator
+# ---------------------------------------------------------------------------------------------
+
+# Independent random streams, one per component (spawned from the sequence generator in this
+# order), so enabling or changing one component leaves the draws of the others unchanged.
+_STREAMS = (
+    "bias2d", "drift2d", "white2d", "common2d_bias", "common2d_drift", "bones", "dir_bias",
+    "dir_drift", "joint3d_drift", "joint3d_white", "frame", "scale_bias", "scale_drift",
+    "outliers", "flips", "confidence", "confidence_outlier",
+)  # fmt: skip
+
+
+def person_height_px(clean2d: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """The person's image height ``h``: median over frames of the joints' vertical extent."""
+    v = clean2d[..., 1]
+    if valid is not None:
+        keep = valid.all(axis=1)
+        v = v[keep] if keep.any() else v
+    extent = np.nanmax(v, axis=1) - np.nanmin(v, axis=1)
+    return float(np.nanmedian(extent))
+
+
+def simulate_detections(
+    gt: Mapping[str, np.ndarray],
+    camera: Camera,
+    fps: float,
+    params: NoiseParams,
+    rng: np.random.Generator,
+) -> dict[str, np.ndarray]:
+    """Simulated 2D/3D keypoints with confidences for a ground-truth motion.
+
+    Args:
+        gt: ground truth with ``joints`` (T, 24, 3) world positions (m). Other fields of the
+            ingest artifact (``root_quat``, ``local_quat``, ``bone_lengths``) are accepted and
+            not needed: the biased skeleton scales each GT bone vector by its length ratio,
+            which equals FK of the GT rotations with the biased lengths.
+        camera: the static camera.
+        fps: frame rate (sets the AR(1) correlations and the burst/flip rates).
+        params: the noise model.
+        rng: the sequence's generator (:func:`sequence_rng`).
+
+    Returns:
+        ``keypoints2d`` (T, 24, 2) px; ``keypoints3d`` (T, 24, 3) camera frame, pelvis-relative,
+        m, times the per-frame ``scale``; ``confidence`` (T, 24) in [0, 1]; diagnostics:
+        ``clean2d`` (T, 24, 2) the exact projection, ``clean3d`` (T, 24, 3) ``R (joints -
+        pelvis)``, ``outlier`` (T, 24) bool, ``flip`` (T,) bool, ``scale`` (T,),
+        ``visible`` (T, 24) bool (inside the image and in front of the camera),
+        ``bone_lengths`` (23,) the biased GT bone lengths (median over frames), and scalars
+        ``person_height_px``, ``person_height_m``. Every per-keypoint output is in output-label
+        order (after flips).
+    """
+    if "joints" not in gt:
+        raise InputError("ground truth: no 'joints' dataset")
+    joints = np.asarray(gt["joints"], dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (_J, 3):
+        raise InputError(f"ground truth joints: expected (T, {_J}, 3), got {joints.shape}")
+    if fps <= 0:
+        raise InputError(f"fps must be > 0, got {fps}")
+    n = joints.shape[0]
+    p = params
+    streams = dict(zip(_STREAMS, rng.spawn(len(_STREAMS)), strict=True))
+
+    # Exact camera-frame joints and projection.
+    cam_joints = world_to_camera(joints, camera)
+    clean2d = project_camera(cam_joints, camera)
+    in_front = cam_joints[..., 2] > 1e-6
+    h_px = person_height_px(clean2d, in_front)
+    if not (math.isfinite(h_px) and h_px > 1.0):
+        raise InputError(
+            f"the person is not in view of the camera (image height {h_px:.3g} px); "
+            "check keypoints.camera (distance_m, height_m, azimuth_deg)"
+        )
+    h_m = float(np.median(joints[..., 2].max(axis=1) - joints[..., 2].min(axis=1)))
+    clean3d = cam_joints - cam_joints[:, :1]
+
+    # ---- 2D ----
+    mult2d = np.asarray(p.joint_multiplier_2d)[None, :, None]
+    bias2d = _normal(streams["bias2d"], (1, _J, 2), p.bias_2d_h)
+    drift2d = ar1_process(
+        streams["drift2d"], (n, _J, 2), p.drift_2d_h, p.drift_tau_2d_s, fps,
+        p.drift_jump_rate_2d_hz, p.drift_jump_fraction_2d,
+    )  # fmt: skip
+    slow = bias2d + drift2d
+    if p.common_mode_2d > 0:
+        common = _normal(streams["common2d_bias"], (1, 1, 2), p.bias_2d_h) + ar1_process(
+            streams["common2d_drift"], (n, 1, 2), p.drift_2d_h, p.drift_tau_2d_s, fps,
+            p.drift_jump_rate_2d_hz, p.drift_jump_fraction_2d,
+        )  # fmt: skip
+        slow = math.sqrt(1.0 - p.common_mode_2d) * slow + math.sqrt(p.common_mode_2d) * common
+    slow = _adjacent_mix(slow, p.adjacent_corr_2d)
+    white2d = _normal(streams["white2d"], (n, _J, 2), p.white_2d_h)
+    err2d_h = mult2d * (slow + white2d)
+
+    # Outlier / occlusion bursts (per keypoint): a displacement constant over the burst.
+    g = streams["outliers"]
+    outlier = np.zeros((n, _J), dtype=bool)
+    out2d = np.zeros((n, _J, 2))
+    out3d = np.zeros((n, _J, 3))
+    if p.outlier_rate > 0:
+        mean_on = max(1.0, p.outlier_burst_s * fps)
+        outlier, episode = burst_mask(
+            g, n, _J, mean_on, mean_on * (1.0 - p.outlier_rate) / p.outlier_rate
+        )
+        n_ep = int(episode.max()) + 1
+        if n_ep > 0:
+            # Log-normal magnitudes with the given median and 90th percentile (z_0.9 = 1.2816).
+            ratio = p.outlier_p90_h / p.outlier_median_h if p.outlier_median_h > 0 else 1.0
+            mag = p.outlier_median_h * np.exp(math.log(ratio) / 1.2815516 * g.standard_normal(n_ep))
+            dir2 = _random_unit(g, (n_ep,), 2)
+            dir3 = _random_unit(g, (n_ep,), 3)
+            ep = np.where(outlier, episode, 0)
+            out2d = np.where(outlier[..., None], (mag[:, None] * dir2)[ep], 0.0)
+            out3d = np.where(outlier[..., None], (h_m * mag[:, None] * dir3)[ep], 0.0)
+    kp2d = clean2d + h_px * (err2d_h + out2d)
+
+    # ---- 3D ----
+    axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
+    g = streams["bones"]
+    ratio = np.asarray(p.bone_ratio_mean) * (1.0 + _normal(g, (_B,), p.bone_ratio_sigma))
+    ratio = 0.5 * (ratio + ratio[_MIRROR[1:] - 1])  # left/right symmetric
+    ratio = np.maximum(ratio, 0.05)
+    bone_vec = world_to_camera_direction(joints[:, 1:] - joints[:, _PARENTS[1:]], camera)
+    bone_vec = bone_vec * ratio[None, :, None]
+    bone_len = np.linalg.norm(bone_vec, axis=-1, keepdims=True)
+    dir_mult = np.asarray(p.dir_multiplier)[None, :, None] * axis_scale
+    dir_err = _normal(streams["dir_bias"], (1, _B, 3), p.dir_bias_rad) + ar1_process(
+        streams["dir_drift"], (n, _B, 3), p.dir_drift_rad, p.dir_tau_s, fps,
+        p.dir_jump_rate_hz, p.dir_jump_fraction,
+    )  # fmt: skip
+    unit = bone_vec / np.maximum(bone_len, 1e-12) + dir_mult * dir_err
+    unit /= np.maximum(np.linalg.norm(unit, axis=-1, keepdims=True), 1e-12)
+    bone_vec = np.where(bone_len > 1e-12, bone_len * unit, bone_vec)
+    kp3d = np.zeros((n, _J, 3))
+    for j in range(1, _J):  # parents precede children: one pass down the tree
+        kp3d[:, j] = kp3d[:, _PARENTS[j]] + bone_vec[:, j - 1]
+    jitter = ar1_process(
+        streams["joint3d_drift"], (n, _J, 3), p.joint_drift_3d_m * axis_scale, p.joint_tau_3d_s, fps
+    )
+    jitter = jitter + _normal(streams["joint3d_white"], (n, _J, 3), p.joint_white_3d_m) + out3d
+    jitter[:, 0] = 0.0  # the output is pelvis-relative
+    kp3d += jitter
+    # Out-of-plane tilts (about camera x and y) are ambiguous, the in-plane roll is fixed by
+    # the image: the roll's sigma is divided by the depth factor.
+    frame_rot = _rotvec_matrix(
+        _normal(streams["frame"], (3,), math.radians(p.frame_rotation_sigma_deg))
+        / np.array([1.0, 1.0, max(1.0, p.depth_factor_3d)])
+    )
+    kp3d = kp3d @ frame_rot.T
+    scale = (1.0 + _normal(streams["scale_bias"], (), p.scale_bias_sigma)) * (
+        1.0 + ar1_process(streams["scale_drift"], (n,), p.scale_sigma, p.scale_tau_s, fps)
+    )
+    kp3d *= scale[:, None, None]
+
+    # ---- confidence (from each keypoint's own error, before label flips) ----
+    g = streams["confidence"]
+    lo, hi = p.confidence_range
+    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    conf = np.clip(
+        hi - p.confidence_error_slope * err_h + _normal(g, (n, _J), p.confidence_sigma),
+        lo,
+        hi,
+    )
+    olo, ohi = p.outlier_confidence
+    if outlier.any():
+        u = streams["confidence_outlier"].random((n, _J))
+        conf = np.where(outlier, olo + (ohi - olo) * u, conf)
+
+    # ---- whole-body left/right label flips ----
+    flip = np.zeros(n, dtype=bool)
+    if p.flip_rate_hz > 0:
+        mean_on = max(1.0, p.flip_duration_s * fps)
+        mean_off = fps / p.flip_rate_hz - mean_on
+        if mean_off < 0:
+            raise InputError(
+                "keypoints.noise: flip_rate_hz x flip_duration_s must be < 1 "
+                f"(got {p.flip_rate_hz} x {p.flip_duration_s})"
+            )
+        flip = burst_mask(streams["flips"], n, 1, mean_on, mean_off)[0][:, 0]
+    if flip.any():
+        kp2d[flip] = kp2d[flip][:, _MIRROR]
+        kp3d[flip] = kp3d[flip][:, _MIRROR]
+        conf[flip] = conf[flip][:, _MIRROR]
+        outlier = outlier.copy()
+        outlier[flip] = outlier[flip][:, _MIRROR]
+
+    # Keypoints outside the image, or joints behind the camera, have confidence 0.
+    front = in_front.copy()
+    front[flip] = front[flip][:, _MIRROR]
+    visible = in_image(kp2d, camera) & front & np.isfinite(kp2d).all(axis=-1)
+    conf = np.where(visible, conf, 0.0)
+
+    return {
+        "keypoints2d": kp2d,
+        "keypoints3d": kp3d,
+        "confidence": conf,
+        "clean2d": clean2d,
+        "clean3d": clean3d,
+        "outlier": outlier,
+        "flip": flip,
+        "scale": scale,
+        "visible": visible,
+        "bone_lengths": np.median(bone_len[..., 0], axis=0),
+        "person_height_px": np.float64(h_px),
+        "person_height_m": np.float64(h_m),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# The keypoints stage
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class KeypointsConfig:
+    """The ``keypoints`` config section, checked (unknown keys are an ``InputError``)."""
+
+    backend: str = "simulated"
+    seed: int = 0
+    camera: dict[str, Any] = field(default_factory=dict)
+    preset: str = "hmr"
+    noise: dict[str, Any] = field(default_factory=dict)
+    # detectors on real video (physmotion.keypoints.video; a video dataset's `backend` key)
+    video: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None) -> KeypointsConfig:
+        cfg = dict(cfg or {})
+        reject_unknown_keys(cfg, (f.name for f in dataclasses.fields(cls)), "keypoints")
+        out = cls(**cfg)
+        if out.backend not in BACKENDS:
+            raise InputError(
+                f"keypoints.backend: unknown backend '{out.backend}' (available: "
+                f"{', '.join(BACKENDS)}; the video detectors 'blazepose'/'onnx' are chosen by a "
+                "video dataset's `backend` key)"
+            )
+        out.camera = dict(out.camera or {})
+        out.noise = dict(out.noise or {})
+        return out
+
+
+def make_keypoints_artifact(
+    ingest_path: str | os.PathLike,
+    out_path: str | os.PathLike,
+    keypoints_config: Mapping[str, Any] | None = None,
+    fps: float | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    log: logging.Logger | None = None,
+) -> dict[str, np.ndarray]:
+    """The ``keypoints`` stage: ``ingest.h5`` -> ``keypoints.h5`` (backend ``simulated``).
+
+    Places the camera (:func:`physmotion.cameras.camera.camera_from_config`: aimed at the mean
+    pelvis
+    position, in front of the mean heading), or, where ``keypoints.camera`` is ``{calibration:
+    <file>, name: <camera>}`` (the workflow gives Human3.6M chunks their subject's real camera
+    so), that calibrated camera moved into the ingest artifact's frame by its
+    ``ground_shift_m`` (:func:`physmotion.cameras.calibration.calibrated_camera`); simulates the
+    detections with the preset and overrides of ``keypoints_config`` and a generator seeded by
+    ``seed`` and the chunk's name ``dataset/subject/sequence/chunk``, and writes the artifact
+    atomically. The detections are ideal pinhole pixels of the camera's ``K, R, t`` (as
+    undistorted detections are): a real camera's lens distortion plays no part.
+
+    Args:
+        ingest_path: the ground-truth artifact of the chunk.
+        out_path: the ``keypoints.h5`` to write.
+        keypoints_config: the ``keypoints`` config section.
+        fps: the workflow's rate; the ingest artifact's own ``fps`` is authoritative (a
+            mismatch is logged).
+        metadata: sequence attributes (dataset, subject, sequence, chunk, ...) overriding those
+            copied from the ingest artifact.
+
+    Returns:
+        The output of :func:`simulate_detections` plus ``camera/*`` arrays.
+    """
+    log = log or _LOG
+    cfg = KeypointsConfig.from_mapping(keypoints_config)
+    params = noise_params(cfg.preset, cfg.noise)
+    art = Artifact(ingest_path)
+    in_fps = artifact_fps(art, fps, log)
+    gt = {name: art.read(name) for name in ("joints", "root_pos", "root_quat")}
+    if "calibration" in cfg.camera:  # a real, calibrated camera (Human3.6M)
+        from physmotion.cameras.calibration import calibrated_camera
+
+        reject_unknown_keys(cfg.camera, ("calibration", "name"), "keypoints.camera")
+        shift = float(art.attrs.get("ground_shift_m", 0.0))
+        camera = calibrated_camera(cfg.camera["calibration"], cfg.camera["name"], shift).camera
+        camera_config: dict[str, Any] = dict(cfg.camera)
+    else:
+        camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)
+        camera_config = {**DEFAULT_CAMERA, **cfg.camera}
+    attrs = sequence_attrs(art, metadata)
+    rng_name = "/".join(str(attrs.get(k, "")) for k in ("dataset", "subject", "sequence", "chunk"))
+    det = simulate_detections(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
+    n_conf = float((det["confidence"] > 0).mean())
+    log.info(
+        "keypoints: %d frames, preset %s, seed %d (%s), person %.0f px high, %.1f%% keypoints "
+        "visible, %.2f%% outliers, %.2f%% flipped frames",
+        det["keypoints2d"].shape[0], cfg.preset, cfg.seed, rng_name, det["person_height_px"],
+        100 * n_conf, 100 * det["outlier"].mean(), 100 * det["flip"].mean(),
+    )  # fmt: skip
+    det["camera/K"] = camera.K
+    det["camera/R"] = camera.R
+    det["camera/t"] = camera.t
+    det["camera/image_size"] = np.asarray(camera.image_size, dtype=np.int64)
+    datasets = {
+        "keypoints2d": (det["keypoints2d"], "px"),
+        "keypoints3d": (det["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
+        "confidence": (det["confidence"], "1"),
+        **camera_artifact_datasets(camera),
+        "noise/clean2d": (det["clean2d"], "px"),
+        "noise/clean3d": (det["clean3d"], "m (camera frame, root-relative)"),
+        "noise/outlier": (det["outlier"], "bool"),
+        "noise/flip": (det["flip"], "bool"),
+        "noise/visible": (det["visible"], "bool"),
+        "noise/scale": (det["scale"], "1"),
+        "noise/bone_lengths": (det["bone_lengths"], "m"),
+        "noise/person_height_px": (det["person_height_px"], "px"),
+        "noise/person_height_m": (det["person_height_m"], "m"),
+    }
+    write_artifact(
+        out_path,
+        stage="keypoints",
+        fps=in_fps,
+        datasets=datasets,
+        config={
+            "backend": cfg.backend,
+            "seed": cfg.seed,
+            "camera": camera_config,
+            "preset": cfg.preset,
+            "noise": cfg.noise,
+        },
+        inputs=[str(ingest_path)],
+        attrs={
+            **attrs,
+            "backend": cfg.backend,
+            "preset": cfg.preset,
+            "seed": int(cfg.seed),
+            "rng_name": rng_name,
+            "noise_params": json.dumps(params.to_dict()),
+        },
+    )
+    return det

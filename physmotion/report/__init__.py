@@ -1,0 +1,1 @@
+"""Reports: plots, renders, exports for animation tools and OpenSim."""

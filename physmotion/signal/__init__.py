@@ -1,0 +1,1 @@
+"""Signal processing on time series: resampling to the working rate."""

@@ -1,0 +1,2 @@
+"""Stage glue for the Snakemake workflow: config, DAG, chunking, cluster resources, stage
+logging."""
