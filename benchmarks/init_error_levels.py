@@ -7,6 +7,7 @@ range over seeds. This is how the `hmr` defaults were checked against the target
 70-90 mm, e_smooth >= 8 mm; paper Table 3, HMR 78.9 / 204.2 / 11.2).
 
     python benchmarks/init_error_levels.py [--seeds 4] [--presets hmr blazepose] [--split val]
+        [--sequences N]   # only the first N sequences of the sheet (a quick check)
 """
 
 from __future__ import annotations
@@ -32,12 +33,16 @@ REPO = Path(__file__).resolve().parents[1]
 METRICS = ("mpjpe_mm", "root_err_mm", "e_smooth_mm", "sigma_smooth_mm")
 
 
-def run(presets: list[str], seeds: int, split: str | None) -> pd.DataFrame:
+def run(
+    presets: list[str], seeds: int, split: str | None, sequences: int | None = None
+) -> pd.DataFrame:
     config = yaml.safe_load((REPO / "config.yaml").read_text())
     ds = config["datasets"]["cmu"]
     sheet = read_sheet(REPO / ds["sheet"], REPO / ds["root"])
     if split:
         sheet = sheet[sheet["split"] == split]
+    if sequences is not None:
+        sheet = sheet.head(sequences)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -91,10 +96,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--presets", nargs="+", default=["hmr", "blazepose"])
     ap.add_argument("--split", choices=["train", "val"], default=None)
+    ap.add_argument("--sequences", type=int, default=None, help="only the sheet's first N")
     args = ap.parse_args()
     torch.set_num_threads(2)
     t0 = time.perf_counter()
-    per_seq = run(args.presets, args.seeds, args.split)
+    per_seq = run(args.presets, args.seeds, args.split, args.sequences)
     print(
         f"# init error levels, split {args.split or 'all'}, {args.seeds} seeds, 50 fps "
         "(mean over seeds, range in brackets; mm)"

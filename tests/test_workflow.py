@@ -331,3 +331,34 @@ def test_a_rerun_dlow_train_job_resumes_from_its_checkpoints(tiny_run):
     assert (run / "models.pt").is_file()
     proc = _snakemake(tmp, "--configfile", str(overlay), "--touch")
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def _benchmark(name: str, *args: str) -> str:
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, f"{name}:\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+def test_kinfit_tuning_benchmark_runs_on_a_finished_run(tiny_run):
+    # benchmarks/ smoke test (tests/test_benchmarks.py has those that need no run)
+    tmp, _ = tiny_run
+    out = _benchmark(
+        "kinfit_tuning.py",
+        *("--results", str(tmp / "results/tiny"), "--iterations", "2", "--jobs", "1"),
+        "--allow-val",
+    )
+    for chunk in ("s02/02_01/c00", "s16/16_35/c00"):
+        assert chunk in out, out[-2000:]
+
+
+def test_cluster_resources_benchmark_reads_a_finished_run(tiny_run):
+    tmp, _ = tiny_run
+    out = _benchmark("cluster_resources.py", str(tmp / "results"))
+    for rule in ("ingest", "kinfit", "physfit"):
+        assert rule in out, out[-2000:]
