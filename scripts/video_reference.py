@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from physmotion.cameras.calibration import CalibratedCamera, read_pose2sim_toml
+from physmotion.cameras.calibration import read_pose2sim_toml
+from physmotion.cameras.camera import Camera
 from physmotion.cameras.ground_plane import camera_tilt, estimate_camera_pose
 from physmotion.cameras.triangulation import triangulate_with_flips
 from physmotion.errors import InputError
@@ -122,7 +123,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def load_cameras(path: Path, tables: list[str]) -> list[CalibratedCamera]:
+def load_cameras(path: Path, tables: list[str]) -> list[Camera]:
     cams = read_pose2sim_toml(path)
     missing = [t for t in tables if t not in cams]
     if missing:
@@ -133,20 +134,20 @@ def load_cameras(path: Path, tables: list[str]) -> list[CalibratedCamera]:
     return [cams[t] for t in tables]
 
 
-def detect_all(videos: list[Path], cams: list[CalibratedCamera]) -> list[VideoDetections]:
+def detect_all(videos: list[Path], cams: list[Camera]) -> list[VideoDetections]:
     """BlazePose on every video; the views must agree on rate and length."""
     dets = []
     for video, cam in zip(videos, cams, strict=True):
         with BlazePoseDetector() as detector:
             det = detect_video(detector, video)
-        if tuple(det.image_size) != tuple(cam.camera.image_size):
+        if tuple(det.image_size) != tuple(cam.image_size):
             LOG.warning(
                 "%s is %dx%d px, its calibration %s says %dx%d: using the frames as they are "
                 "(for the Pose2Sim views this fits best, ../shared/data/SOURCES.md)",
                 video,
                 *det.image_size,
                 cam.name,
-                *cam.camera.image_size,
+                *cam.image_size,
             )
         dets.append(det)
     fps = {d.fps for d in dets}
@@ -159,16 +160,16 @@ def detect_all(videos: list[Path], cams: list[CalibratedCamera]) -> list[VideoDe
     return dets
 
 
-def ground_plane_check(det: VideoDetections, cam: CalibratedCamera) -> dict[str, Any]:
+def ground_plane_check(det: VideoDetections, cam: Camera) -> dict[str, Any]:
     """The monocular ground-plane estimate of one view against its calibration."""
     flipped = detect_flips(det.image, det.world, LAYOUT)
     image, world, conf = repair_flips(det.image, det.world, det.confidence, flipped, LAYOUT)
     k2, c2 = to_canonical(cam.undistort(image), conf, LAYOUT)
     k3, _ = to_canonical(world, conf, LAYOUT)
     k3 = k3 - k3[:, :1]
-    _, diag = estimate_camera_pose(k2, k3, c2, cam.camera.K, det.image_size, fps=det.fps)
-    pitch, roll = camera_tilt(cam.camera.R[:, 2])
-    height = float(cam.camera.center[2])
+    _, diag = estimate_camera_pose(k2, k3, c2, cam.K, det.image_size, fps=det.fps)
+    pitch, roll = camera_tilt(cam.R[:, 2])
+    height = float(cam.center[2])
     return {
         "estimate": {k: diag[k] for k in ("camera_height_m", "pitch_deg", "roll_deg")},
         "calibration": {"camera_height_m": height, "pitch_deg": pitch, "roll_deg": roll},
@@ -194,9 +195,7 @@ def main(argv: list[str] | None = None) -> int:
 
     pixels = np.stack([c.undistort(d.image) for c, d in zip(cams, dets, strict=True)])
     weights = np.stack([d.confidence for d in dets])
-    tri = triangulate_with_flips(
-        pixels, weights, [c.camera for c in cams], LAYOUT.mirror, args.global_labels
-    )
+    tri = triangulate_with_flips(pixels, weights, cams, LAYOUT.mirror, args.global_labels)
     seen = (tri.views_used >= 2).astype(np.float64)
     joints, _ = to_canonical(tri.points, seen, LAYOUT)
     sole = np.stack(

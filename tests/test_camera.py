@@ -121,3 +121,12 @@ def test_camera_from_config():
         camera_from_config(root, _yaw_quat(np.zeros(n)), {"focal": 1000})
     with pytest.raises(InputError, match="distance_m"):
         camera_from_config(root, _yaw_quat(np.zeros(n)), {"distance_m": 0})
+
+
+def test_a_camera_without_a_calibrated_lens_has_no_distortion():
+    cam = look_at_camera(np.zeros(3), distance_m=4.0, focal_px=1000.0, image_size=(800, 600))
+    pts = np.array([[0.1, 0.2, 1.0], [-0.3, 0.1, 0.4]])
+    np.testing.assert_allclose(cam.distort(pts), project(pts, cam), atol=1e-9)
+    pix = np.array([[10.0, 20.0], [np.nan, 3.0]])
+    np.testing.assert_array_equal(cam.undistort(pix), pix)
+    np.testing.assert_array_equal(cam.distortion, np.zeros(4))

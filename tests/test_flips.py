@@ -59,7 +59,7 @@ def real():
     views = [cams[f"int_{v}_img"] for v in VIEWS]
     pixels = np.stack([views[k].undistort(data[f"{v}_image"]) for k, v in enumerate(VIEWS)])
     conf = np.stack([data[f"{v}_confidence"] for v in VIEWS]).astype(np.float64)
-    tri = triangulate_with_flips(pixels, conf, [v.camera for v in views], LAYOUT.mirror)
+    tri = triangulate_with_flips(pixels, conf, views, LAYOUT.mirror)
     return data, tri
 
 

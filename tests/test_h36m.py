@@ -189,13 +189,13 @@ def test_projection_with_the_published_s9_camera(walk):
     for point in (head_mm, foot_mm):
         distorted, pinhole = _by_hand(point)
         np.testing.assert_allclose(cam.distort(point / 1000.0), distorted, atol=1e-3)
-        x_cam = cam.camera.R @ (point / 1000.0) + cam.camera.t
-        np.testing.assert_allclose((cam.camera.K @ x_cam)[:2] / x_cam[2], pinhole, atol=1e-3)
+        x_cam = cam.R @ (point / 1000.0) + cam.t
+        np.testing.assert_allclose((cam.K @ x_cam)[:2] / x_cam[2], pinhole, atol=1e-3)
         np.testing.assert_allclose(cam.undistort(distorted), pinhole, atol=1e-3)
         assert 0 < distorted[0] < 1000 and 0 < distorted[1] < 1002  # in the image
     head, foot = _by_hand(head_mm)[0], _by_hand(foot_mm)[0]
     assert head[1] < foot[1] - 200  # upright: the head well above the feet
-    assert cam.camera.image_size == (1000, 1002)
+    assert cam.image_size == (1000, 1002)
     # in our frame (the ingest's ground shift) the same point gives the same pixel
     shifted = h36m_camera(CAMERAS, "S9", "54138969", ground_shift_m=0.3)
     np.testing.assert_allclose(
@@ -215,7 +215,7 @@ def test_simulated_detections_come_through_the_real_camera(cdf_root, tmp_path):
     shift = float(art.attrs["ground_shift_m"])
     camera = {"calibration": str(CAMERAS), "name": "S9/54138969"}  # as the workflow passes it
     det = make_keypoints_artifact(art.path, tmp_path / "keypoints.h5", {"camera": camera})
-    real = h36m_camera(CAMERAS, "S9", "54138969", shift).camera
+    real = h36m_camera(CAMERAS, "S9", "54138969", shift)
     np.testing.assert_allclose(det["camera/K"], real.K)
     np.testing.assert_allclose(det["camera/t"], real.t)
     assert Artifact(tmp_path / "keypoints.h5").config["camera"] == camera
@@ -329,12 +329,12 @@ def test_every_published_camera_sees_the_capture_area():
             q = np.asarray(doc["extrinsics"][subject][cid]["orientation"])
             assert abs(np.linalg.norm(q) - 1.0) < 1e-6
             cam = h36m_camera(CAMERAS, subject, cid)
-            assert 1.4 < cam.camera.center[2] < 1.7
-            axis = cam.camera.R[2]
-            to_centre = np.array([0.0, 0.0, 1.0]) - cam.camera.center
+            assert 1.4 < cam.center[2] < 1.7
+            axis = cam.R[2]
+            to_centre = np.array([0.0, 0.0, 1.0]) - cam.center
             angle = math.degrees(math.acos(axis @ to_centre / np.linalg.norm(to_centre)))
             assert angle < 12.0
-            assert abs(cam.camera.R[0, 2]) < math.sin(math.radians(6.0))
+            assert abs(cam.R[0, 2]) < math.sin(math.radians(6.0))
             feet, head = cam.distort(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.7]]))
             assert head[1] < feet[1] and all(0 < p[1] < 1000 for p in (feet, head))
 

@@ -110,7 +110,7 @@ def test_tiny_run_goes_through_the_physics_fit(tmp_path):
             REPO / "resources" / "h36m" / "cameras.json", subject, "54138969",
             float(ingest.attrs["ground_shift_m"]),
         )  # fmt: skip
-        np.testing.assert_allclose(Artifact(chunk / "keypoints.h5").read("camera/t"), cam.camera.t)
+        np.testing.assert_allclose(Artifact(chunk / "keypoints.h5").read("camera/t"), cam.t)
         assert Artifact(chunk / "physfit.h5").read("contact/forces").shape == (120, 8, 3)
         metrics = pd.read_csv(chunk / "metrics.tsv", sep="\t")
         assert {"gt", "kinfit", "physfit"} <= set(metrics["stage"])

@@ -58,8 +58,8 @@ def test_frames_without_a_person_get_zero_confidence(clip, tmp_path):
     good = ~touches_empty
     assert (conf[good].max(axis=1) > 0.5).all() and np.isfinite(k2[good][conf[good] > 0]).all()
     cam = calibrated_camera(CALIBRATION, "int_cam03_img")
-    np.testing.assert_allclose(art.read("camera/R"), cam.camera.R, atol=1e-12)
-    np.testing.assert_allclose(art.read("camera/K"), cam.camera.K, atol=1e-12)
+    np.testing.assert_allclose(art.read("camera/R"), cam.R, atol=1e-12)
+    np.testing.assert_allclose(art.read("camera/K"), cam.K, atol=1e-12)
     # the 3D keypoints are pelvis-relative
     k3 = art.read("keypoints3d")
     assert np.nanmax(np.abs(k3[good][:, 0])) < 1e-6

@@ -1,10 +1,17 @@
-"""A static pinhole camera (OpenCV convention) and its placement around a subject.
+"""The camera type (OpenCV convention), its projection, and its placement around a subject.
+
+One :class:`Camera` serves the simulated, the calibrated (Pose2Sim TOML,
+:mod:`physmotion.cameras.calibration`) and the Human3.6M (:mod:`physmotion.cameras.h36m`) paths:
+intrinsics ``K``, world-to-camera ``R``, ``t``, the image size and the lens model
+(:mod:`physmotion.cameras.lens`; no distortion unless a calibration gives one).
 
 Conventions (SPEC.md "Units and frames"): camera axes x right, y down, z forward (the optical
 axis); ``R`` and ``t`` map world points to camera coordinates, ``x_cam = R x_world + t``; ``K``
-is the pinhole intrinsic matrix without distortion. Pixel coordinates are OpenCV's: the centre
-of the top-left pixel is (0, 0), so an image of ``w x h`` pixels spans [-0.5, w - 0.5] x
-[-0.5, h - 0.5] and its centre (the default principal point) is ((w - 1) / 2, (h - 1) / 2).
+is the pinhole intrinsic matrix; keypoints are ideal pinhole pixels of ``K`` (undistorted), and
+the lens maps them to the pixels of the real image and back. Pixel coordinates are OpenCV's:
+the centre of the top-left pixel is (0, 0), so an image of ``w x h`` pixels spans
+[-0.5, w - 0.5] x [-0.5, h - 0.5] and its centre (the default principal point) is
+((w - 1) / 2, (h - 1) / 2).
 
 The default placement imitates a Human3.6M camera: about 1000 x 1000 px, focal length about
 1150 px, 4-5 m from the subject horizontally, 1.5 m above the ground, aimed at the subject.
@@ -12,6 +19,7 @@ The default placement imitates a Human3.6M camera: about 1000 x 1000 px, focal l
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from physmotion.cameras.lens import Lens, OpenCVLens
 from physmotion.errors import InputError, reject_unknown_keys
 
 #: Defaults of the ``keypoints.camera`` config section (config.yaml).
@@ -30,24 +39,32 @@ DEFAULT_CAMERA: dict[str, Any] = {
     "azimuth_deg": 0.0,
 }
 
+#: The focal length guess for an uncalibrated video, in units of the larger image side (a 53
+#: degree field of view across it; phone and webcam main cameras are 50-70 degrees).
+DEFAULT_FOCAL_PER_SIDE = 1.0
+
 _WORLD_UP = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
 class Camera:
-    """A static pinhole camera.
+    """A static camera: a pinhole ``K``, ``R``, ``t`` and a lens model.
 
     Attributes:
         K: (3, 3) intrinsic matrix (pixels).
         R: (3, 3) world-to-camera rotation.
         t: (3,) world-to-camera translation (metres): ``x_cam = R x_world + t``.
         image_size: (width, height) in pixels.
+        lens: the lens model (:mod:`physmotion.cameras.lens`); the default has no distortion.
+        name: the calibration's name of the camera (``int_cam02_img``, ``S9/54138969``), or "".
     """
 
     K: np.ndarray
     R: np.ndarray
     t: np.ndarray
     image_size: tuple[int, int]
+    lens: Lens = dataclasses.field(default_factory=OpenCVLens)
+    name: str = ""
 
     @property
     def center(self) -> np.ndarray:
@@ -58,6 +75,19 @@ class Camera:
     def focal_px(self) -> float:
         """Mean of the two focal lengths (pixels)."""
         return 0.5 * float(self.K[0, 0] + self.K[1, 1])
+
+    @property
+    def distortion(self) -> np.ndarray:
+        """The lens as OpenCV ``k1 k2 p1 p2 [k3]`` (the artifact's ``camera/distortion``)."""
+        return self.lens.opencv_coefficients
+
+    def distort(self, points_world: np.ndarray) -> np.ndarray:
+        """(..., 3) world points -> (..., 2) pixels of the real (distorted) image."""
+        return self.lens.distort(world_to_camera(points_world, self), self.K)
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """(..., 2) pixels of the real image -> the ideal pinhole pixels of ``K``; NaN stays."""
+        return self.lens.undistort(pixels, self.K)
 
 
 def camera_artifact_datasets(cam: Camera) -> dict[str, tuple[np.ndarray, str]]:
@@ -91,7 +121,8 @@ def camera_to_world_direction(vectors_cam: np.ndarray, cam: Camera) -> np.ndarra
 
 
 def project_camera(points_cam: np.ndarray, cam: Camera) -> np.ndarray:
-    """(..., 3) camera-frame points to (..., 2) pixels (pinhole, no distortion).
+    """(..., 3) camera-frame points to (..., 2) ideal pinhole pixels (the lens plays no part:
+    :meth:`Camera.distort` gives the real image's pixels).
 
     Points at or behind the camera plane (z <= 0) give non-finite or mirrored pixels; callers
     that care check ``z > 0`` first.
@@ -103,7 +134,7 @@ def project_camera(points_cam: np.ndarray, cam: Camera) -> np.ndarray:
 
 
 def project(points_world: np.ndarray, cam: Camera) -> np.ndarray:
-    """(..., 3) world points to (..., 2) pixel coordinates."""
+    """(..., 3) world points to (..., 2) ideal pinhole pixel coordinates."""
     return project_camera(world_to_camera(points_world, cam), cam)
 
 
@@ -115,12 +146,13 @@ def in_image(pixels: np.ndarray, cam: Camera) -> np.ndarray:
         return (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
 
 
-def intrinsics(focal_px: float, image_size: tuple[int, int]) -> np.ndarray:
-    """(3, 3) ``K`` with square pixels and the principal point at the image centre."""
+def intrinsics(image_size: tuple[int, int], focal_px: float | None = None) -> np.ndarray:
+    """(3, 3) ``K`` with square pixels and the principal point at the image centre; the focal
+    length ``focal_px``, or where none is given (an uncalibrated video) the guess
+    ``DEFAULT_FOCAL_PER_SIDE * max(width, height)``."""
     w, h = image_size
-    return np.array(
-        [[focal_px, 0.0, 0.5 * (w - 1)], [0.0, focal_px, 0.5 * (h - 1)], [0.0, 0.0, 1.0]]
-    )
+    f = float(focal_px) if focal_px else DEFAULT_FOCAL_PER_SIDE * max(w, h)
+    return np.array([[f, 0.0, 0.5 * (w - 1)], [0.0, f, 0.5 * (h - 1)], [0.0, 0.0, 1.0]])
 
 
 def look_at_rotation(center: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -186,7 +218,7 @@ def look_at_camera(
         [target[0] + distance_m * direction[0], target[1] + distance_m * direction[1], height_m]
     )
     R = look_at_rotation(center, target)
-    return Camera(K=intrinsics(float(focal_px), (w, h)), R=R, t=-R @ center, image_size=(w, h))
+    return Camera(K=intrinsics((w, h), float(focal_px)), R=R, t=-R @ center, image_size=(w, h))
 
 
 def mean_heading_yaw(root_quat: np.ndarray) -> float:

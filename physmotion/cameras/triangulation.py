@@ -1,9 +1,9 @@
 """Multi-view triangulation of detector keypoints, with per-view left/right label choice.
 
-Input: V calibrated static cameras (:class:`physmotion.cameras.camera.Camera`, pinhole,
-undistorted) and
-per view the keypoints of one person in *undistorted* pixels (undistort real detections first,
-e.g. :meth:`physmotion.cameras.calibration.CalibratedCamera.undistort`), NaN where missing, with a
+Input: V calibrated static cameras (:class:`physmotion.cameras.camera.Camera`; their pinhole
+``K``, ``R``, ``t``, the lens plays no part) and per view the keypoints of one person in
+*undistorted* pixels (undistort real detections first with
+:meth:`physmotion.cameras.camera.Camera.undistort`), NaN where missing, with a
 weight per keypoint (the detector's visibility; 0 drops the keypoint from that view).
 
 **Triangulation** (:func:`triangulate_dlt`): the weighted direct linear transform. Per point,

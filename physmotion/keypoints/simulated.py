@@ -48,6 +48,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from physmotion.body import skeleton
+from physmotion.cameras.calibration import calibrated_camera
 from physmotion.cameras.camera import (
     DEFAULT_CAMERA,
     Camera,
@@ -796,11 +797,9 @@ def make_keypoints_artifact(
     in_fps = artifact_fps(art, fps, log)
     gt = {name: art.read(name) for name in ("joints", "root_pos", "root_quat")}
     if "calibration" in cfg.camera:  # a real, calibrated camera (Human3.6M)
-        from physmotion.cameras.calibration import calibrated_camera
-
         reject_unknown_keys(cfg.camera, ("calibration", "name"), "keypoints.camera")
         shift = float(art.attrs.get("ground_shift_m", 0.0))
-        camera = calibrated_camera(cfg.camera["calibration"], cfg.camera["name"], shift).camera
+        camera = calibrated_camera(cfg.camera["calibration"], cfg.camera["name"], shift)
         camera_config: dict[str, Any] = dict(cfg.camera)
     else:
         camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)

@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from physmotion.cameras.calibration import CalibratedCamera, calibrated_camera, default_intrinsics
-from physmotion.cameras.camera import Camera, camera_artifact_datasets
+from physmotion.cameras.calibration import calibrated_camera
+from physmotion.cameras.camera import Camera, camera_artifact_datasets, intrinsics
 from physmotion.errors import InputError
 from physmotion.io.artifacts import write_artifact
 from physmotion.io.video import VideoInfo, probe_video
@@ -65,9 +65,7 @@ def video_span(info: VideoInfo, fps: float, start: int, stop: int) -> tuple[int,
     return first, max(last, first + 1)
 
 
-def _camera(
-    dataset: Mapping[str, Any], camera_name: str, info: VideoInfo
-) -> CalibratedCamera | None:
+def _camera(dataset: Mapping[str, Any], camera_name: str, info: VideoInfo) -> Camera | None:
     """The calibrated camera of a sequence, or None where the dataset has no calibration
     (``dataset["ground_shift_from"]``: an ingest artifact whose ``ground_shift_m`` lifts the
     calibration's world into the ground truth's frame, Human3.6M)."""
@@ -85,7 +83,7 @@ def _camera(
 
         shift = float(Artifact(dataset["ground_shift_from"]).attrs.get("ground_shift_m", 0.0))
     cam = calibrated_camera(calibration, camera_name, shift)
-    cal_w, cal_h = cam.camera.image_size
+    cal_w, cal_h = cam.image_size
     if (cal_w, cal_h) == (info.width, info.height):
         return cam
     if abs(cal_w - info.width) <= CODEC_PADDING_PX and abs(cal_h - info.height) <= CODEC_PADDING_PX:
@@ -95,13 +93,11 @@ def _camera(
             "%s: video %dx%d, camera '%s' calibrated at %dx%d: taken as codec padding",
             info.path, info.width, info.height, camera_name, cal_w, cal_h,
         )  # fmt: skip
-        return dataclasses.replace(
-            cam, camera=dataclasses.replace(cam.camera, image_size=(info.width, info.height))
-        )
+        return dataclasses.replace(cam, image_size=(info.width, info.height))
     raise InputError(
         f"{info.path}: the video is {info.width}x{info.height} px but camera '{camera_name}' "
-        f"of {calibration} is calibrated for {cam.camera.image_size[0]}x"
-        f"{cam.camera.image_size[1]}: wrong camera name or calibration file"
+        f"of {calibration} is calibrated for {cam.image_size[0]}x"
+        f"{cam.image_size[1]}: wrong camera name or calibration file"
     )
 
 
@@ -148,7 +144,7 @@ def video_keypoints(
     fps: float,
     start: int,
     stop: int,
-    calibrated: CalibratedCamera | None,
+    calibrated: Camera | None,
     focal_px: float | None = None,
     repair: bool = True,
 ) -> dict[str, Any]:
@@ -175,11 +171,11 @@ def video_keypoints(
     ground = None
     width, height = detections.image_size
     if calibrated is not None:
-        camera = calibrated.camera
+        camera = calibrated
     else:
         from physmotion.cameras.ground_plane import estimate_camera_pose
 
-        K = default_intrinsics(width, height, focal_px)
+        K = intrinsics((width, height), focal_px)
         camera, ground = estimate_camera_pose(k2, k3, c2, K, (width, height), fps=fps)
     return {
         "keypoints2d": k2,
@@ -232,7 +228,7 @@ def make_video_keypoints_artifact(
         int(out["flipped"].sum()) if repair else 0,
         "calibrated" if calibrated is not None else "estimated from the floor",
     )  # fmt: skip
-    distortion = calibrated.distortion if calibrated is not None else np.zeros(4)
+    distortion = camera.distortion  # no distortion where the floor gave the camera
     # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
     distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
     datasets = {
