@@ -54,11 +54,8 @@ from physmotion.evaluation.video_reference import (
 )
 from physmotion.io.artifacts import write_artifact
 from physmotion.io.atomic import atomic_text
-from physmotion.keypoints.detectors.blazepose import (
-    BlazePoseDetector,
-    VideoDetections,
-    detect_video,
-)
+from physmotion.keypoints.detectors.base import VideoLandmarks, detect_video
+from physmotion.keypoints.detectors.blazepose import BlazePoseDetector
 from physmotion.keypoints.flips import detect_flips, repair_flips
 from physmotion.keypoints.layouts import get_layout, to_canonical
 
@@ -134,7 +131,7 @@ def load_cameras(path: Path, tables: list[str]) -> list[Camera]:
     return [cams[t] for t in tables]
 
 
-def detect_all(videos: list[Path], cams: list[Camera]) -> list[VideoDetections]:
+def detect_all(videos: list[Path], cams: list[Camera]) -> list[VideoLandmarks]:
     """BlazePose on every video; the views must agree on rate and length."""
     dets = []
     for video, cam in zip(videos, cams, strict=True):
@@ -160,7 +157,7 @@ def detect_all(videos: list[Path], cams: list[Camera]) -> list[VideoDetections]:
     return dets
 
 
-def ground_plane_check(det: VideoDetections, cam: Camera) -> dict[str, Any]:
+def ground_plane_check(det: VideoLandmarks, cam: Camera) -> dict[str, Any]:
     """The monocular ground-plane estimate of one view against its calibration."""
     flipped = detect_flips(det.image, det.world, LAYOUT)
     image, world, conf = repair_flips(det.image, det.world, det.confidence, flipped, LAYOUT)

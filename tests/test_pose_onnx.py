@@ -21,12 +21,14 @@ from onnx import TensorProto, helper
 
 from physmotion.errors import InputError
 from physmotion.keypoints.detectors.onnx import (
-    Detection,
     OnnxPoseDetector,
-    choose_person,
     fixed_point_source_map,
-    ssd_anchor_centres,
     warp_perspective_bilinear,
+)
+from physmotion.keypoints.detectors.person_detection import (
+    Detection,
+    choose_person,
+    ssd_anchor_centres,
 )
 from physmotion.keypoints.detectors.tflite_to_onnx import (
     BLAZEPOSE_MODELS,
@@ -472,7 +474,7 @@ def test_no_person_gives_none(blazepose_onnx: dict[str, Path], with_detector: bo
 def test_make_detector_builds_the_onnx_backend(
     blazepose_onnx: dict[str, Path], frame: np.ndarray
 ) -> None:
-    from physmotion.keypoints.detectors.blazepose import make_detector
+    from physmotion.keypoints.detectors.registry import make_detector
     from physmotion.keypoints.layouts import get_layout
 
     detector = make_detector(

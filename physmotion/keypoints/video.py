@@ -3,13 +3,12 @@
 For one chunk of a ``video`` dataset (docs/video.md):
 
 1. run the detector (backend ``blazepose`` or ``onnx``,
-:mod:`physmotion.keypoints.detectors.blazepose`) on the
-   video frames that cover the chunk's time span (frame ``i`` at ``i / video_fps`` seconds);
+   :mod:`physmotion.keypoints.detectors.registry`) on the video frames that cover the chunk's
+   time span (frame ``i`` at ``i / video_fps`` seconds);
 2. find the whole-body left/right flips and repair them (:mod:`physmotion.keypoints.flips`);
 3. undistort the 2D keypoints with the calibration (the fits use an ideal pinhole camera);
 4. map the detector's layout to our 24 joints (:mod:`physmotion.keypoints.layouts`); the 3D
-keypoints
-   become pelvis-relative;
+   keypoints become pelvis-relative;
 5. interpolate linearly in time (:func:`physmotion.signal.resample.resample_linear`) onto the
    workflow's grid ``k / fps`` (a keypoint missing in either neighbouring video frame is
    missing, confidence 0);
@@ -40,14 +39,14 @@ from physmotion.cameras.camera import Camera, camera_artifact_datasets, intrinsi
 from physmotion.errors import InputError
 from physmotion.io.artifacts import write_artifact
 from physmotion.io.video import VideoInfo, probe_video
-from physmotion.keypoints.detectors.blazepose import VideoDetections, detect_video, make_detector
+from physmotion.keypoints.detectors.base import VideoLandmarks, detect_video
+from physmotion.keypoints.detectors.registry import VIDEO_BACKENDS, make_detector
 from physmotion.keypoints.flips import detect_flips, repair_flips
 from physmotion.keypoints.layouts import KeypointLayout, get_layout, to_canonical
 from physmotion.signal.resample import resample_linear, resampled_frame_count
 
 _LOG = logging.getLogger(__name__)
 
-VIDEO_BACKENDS: tuple[str, ...] = ("blazepose", "onnx")
 #: A calibration's image size may exceed the video's by this much (codec block padding).
 CODEC_PADDING_PX = 16
 
@@ -140,7 +139,7 @@ def canonical_on_grid(
 
 
 def video_keypoints(
-    detections: VideoDetections,
+    detections: VideoLandmarks,
     fps: float,
     start: int,
     stop: int,

@@ -1,12 +1,6 @@
-"""Pose detectors on video frames: the common per-frame result and the BlazePose backend.
+"""The ``blazepose`` pose detector, a :class:`~physmotion.keypoints.detectors.base.PoseDetector`.
 
-A detector is an object with ``layout`` (a :mod:`physmotion.keypoints.layouts` name),
-``process(rgb)``
-returning a :class:`FrameLandmarks` or ``None`` (no person in the frame), and ``close()``.
-:func:`detect_video` runs one over a video and stacks the results; frames without a person get
-NaN coordinates and confidence 0.
-
-``blazepose``: MediaPipe's BlazePose *full* model (``model_complexity=1``, the one that ships
+MediaPipe's BlazePose *full* model (``model_complexity=1``, the one that ships
 inside the mediapipe wheel and runs offline) through the legacy ``solutions.pose`` API in
 video mode: after the first detection the landmark model tracks the person from the previous
 frame's landmarks, and the person detector runs again only when tracking is lost, keeping its
@@ -18,50 +12,12 @@ central box instead). Output: 33 landmarks in pixels, the model's metric world l
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from physmotion.errors import InputError
-from physmotion.io.video import iter_frames, probe_video
-from physmotion.keypoints.layouts import get_layout
-
-
-@dataclass(frozen=True)
-class FrameLandmarks:
-    """One frame's detection: ``image`` (K, 2) pixels, ``world`` (K, 3) metres in camera-aligned
-    axes relative to the hips (NaN if the model has no 3D), ``confidence`` (K,) in [0, 1]."""
-
-    image: np.ndarray
-    world: np.ndarray
-    confidence: np.ndarray
-
-
-class PoseDetector(Protocol):
-    layout: str
-
-    def process(self, rgb: np.ndarray) -> FrameLandmarks | None: ...
-
-    def close(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class VideoDetections:
-    """Per-frame detections of a video segment, in the detector's layout.
-
-    ``image`` (T, K, 2) px, ``world`` (T, K, 3) m, ``confidence`` (T, K), ``frames`` (T,) the
-    video frame indices, ``fps`` the video's rate, ``image_size`` (width, height)."""
-
-    layout: str
-    image: np.ndarray
-    world: np.ndarray
-    confidence: np.ndarray
-    frames: np.ndarray
-    fps: float
-    image_size: tuple[int, int]
+from physmotion.keypoints.detectors.base import FrameLandmarks
 
 
 class BlazePoseDetector:
@@ -115,51 +71,3 @@ class BlazePoseDetector:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-
-
-def make_detector(backend: str, options: dict[str, Any] | None = None) -> PoseDetector:
-    """The detector of keypoints backend ``backend`` (``blazepose`` or ``onnx``)."""
-    options = dict(options or {})
-    if backend == "blazepose":
-        return BlazePoseDetector(**options)
-    if backend == "onnx":
-        from physmotion.keypoints.detectors.onnx import OnnxPoseDetector
-
-        return OnnxPoseDetector(**options)
-    raise InputError(f"keypoints.backend: '{backend}' is not a video backend (blazepose, onnx)")
-
-
-def detect_video(
-    detector: PoseDetector,
-    path: str | os.PathLike,
-    start: int = 0,
-    stop: int | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> VideoDetections:
-    """Run ``detector`` on frames ``start <= i < stop`` of a video, in order.
-
-    Frames with no person: NaN coordinates, confidence 0. ``progress(n)`` is called after each
-    frame with the number done.
-    """
-    info = probe_video(path)
-    stop = info.n_frames if stop is None else min(stop, info.n_frames)
-    K = get_layout(detector.layout).num_keypoints
-    n = stop - start
-    image = np.full((n, K, 2), np.nan)
-    world = np.full((n, K, 3), np.nan)
-    conf = np.zeros((n, K))
-    for i, (_, rgb) in enumerate(iter_frames(path, start, stop)):
-        found = detector.process(rgb)
-        if found is not None:
-            image[i], world[i], conf[i] = found.image, found.world, found.confidence
-        if progress is not None:
-            progress(i + 1)
-    return VideoDetections(
-        layout=detector.layout,
-        image=image,
-        world=world,
-        confidence=conf,
-        frames=np.arange(start, stop),
-        fps=info.fps,
-        image_size=(info.width, info.height),
-    )

@@ -28,10 +28,13 @@ Contract of the ONNX models (checked when the detector is built; ``InputError`` 
 *Person detector* (optional): the BlazePose SSD detector, one float32 input ``(1, 224, 224, 3)``
 (the letterboxed frame, values in ``[-1, 1]``), outputs ``(1, A, 12)`` box regressors (centre,
 size, 4 keypoints, in input pixels relative to the anchor) and ``(1, A, 1)`` score logits, with
-``A = 2254`` anchors from MediaPipe's SSD anchor options (:data:`SSD_ANCHOR_OPTIONS`).
+``A = 2254`` anchors from MediaPipe's SSD anchor options
+(:data:`physmotion.keypoints.detectors.person_detection.SSD_ANCHOR_OPTIONS`).
 
 Pipeline, per frame (the constants are those of MediaPipe's ``pose_landmark_cpu`` graph, read
-from the binary graph in the mediapipe wheel with ``ValidatedGraphConfig``):
+from the binary graph in the mediapipe wheel with ``ValidatedGraphConfig``; step 1's detector
+side is :mod:`physmotion.keypoints.detectors.person_detection`, step 5's filters
+:mod:`physmotion.keypoints.detectors.one_euro`):
 
 1. Region of interest (ROI): in tracking mode, the previous frame's ROI from landmarks;
    otherwise (first frame, lost track, ``static_image_mode``) the detector's: frame letterboxed
@@ -86,28 +89,22 @@ import cv2
 import numpy as np
 
 from physmotion.errors import InputError
-from physmotion.keypoints.detectors.blazepose import FrameLandmarks
+from physmotion.keypoints.detectors.base import FrameLandmarks
+from physmotion.keypoints.detectors.one_euro import LowPassFilter, OneEuroFilter
+from physmotion.keypoints.detectors.person_detection import (
+    DETECTOR_NUM_KEYPOINTS,
+    SSD_ANCHOR_OPTIONS,
+    Detection,
+    Roi,
+    choose_person,
+    decode_detections,
+    roi_from_keypoints,
+    sigmoid,
+    ssd_anchor_centres,
+    weighted_nms,
+)
 from physmotion.keypoints.layouts import get_layout
 
-#: MediaPipe's SsdAnchorsCalculator options of the pose detector (pose_detection_cpu graph).
-SSD_ANCHOR_OPTIONS: dict[str, Any] = {
-    "input_size": 224,
-    "min_scale": 0.1484375,
-    "max_scale": 0.75,
-    "anchor_offset": 0.5,
-    "strides": (8, 16, 32, 32, 32),
-    "aspect_ratios": (1.0,),
-    "interpolated_scale_aspect_ratio": 1.0,
-}
-#: TensorsToDetectionsCalculator options: scale of the box regressors, score clipping.
-DETECTOR_COORD_SCALE = 224.0
-DETECTOR_SCORE_CLIP = 100.0
-DETECTOR_NUM_KEYPOINTS = 4
-#: NonMaxSuppressionCalculator: weighted, IoU threshold.
-NMS_IOU_THRESHOLD = 0.3
-#: PoseDetectionToRoi / PoseLandmarksToRoi: keypoints of the ROI, target angle, scale.
-ROI_TARGET_ANGLE = math.pi / 2
-ROI_SCALE = 1.25
 #: RefineLandmarksFromHeatmapCalculator defaults (min_confidence_to_refine).
 HEATMAP_MIN_CONFIDENCE = 0.5
 #: MediaPipe's pose graph filters (PoseLandmarkFiltering): the auxiliary landmarks that define
@@ -120,171 +117,6 @@ VISIBILITY_ALPHA = 0.1
 #: video's rate; the filters see that clock.
 FRAME_INTERVAL_US = 33333
 MIN_OBJECT_SCALE = 1e-6
-
-
-@dataclass(frozen=True)
-class Roi:
-    """A rotated square crop in MediaPipe's NormalizedRect convention: centre and size as
-    fractions of the frame's width and height, rotation in radians (clockwise on screen)."""
-
-    x_center: float
-    y_center: float
-    width: float
-    height: float
-    rotation: float
-
-
-@dataclass(frozen=True)
-class Detection:
-    """One detected person: box (xmin, ymin, width, height) and keypoints (K, 2), normalised
-    to the frame; the score is the sigmoid of the detector's logit."""
-
-    box: tuple[float, float, float, float]
-    keypoints: np.ndarray
-    score: float
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    """MediaPipe's ``1 / (1 + exp(-x))`` (exp overflowing to inf for very negative logits
-    gives the right limit, 0)."""
-    with np.errstate(over="ignore"):
-        return 1.0 / (1.0 + np.exp(-x))
-
-
-def _normalize_radians(angle: float) -> float:
-    return angle - 2 * math.pi * math.floor((angle + math.pi) / (2 * math.pi))
-
-
-def ssd_anchor_centres(
-    input_size: int = 224,
-    min_scale: float = 0.1484375,
-    max_scale: float = 0.75,
-    anchor_offset: float = 0.5,
-    strides: tuple[int, ...] = (8, 16, 32, 32, 32),
-    aspect_ratios: tuple[float, ...] = (1.0,),
-    interpolated_scale_aspect_ratio: float = 1.0,
-) -> np.ndarray:
-    """(A, 2) anchor centres (x, y), normalised, in MediaPipe's SsdAnchorsCalculator order.
-
-    The BlazePose detector has fixed-size anchors (``fixed_anchor_size``: w = h = 1), so only
-    their centres matter: layers of equal stride are merged, and each cell of a layer's feature
-    map gets one anchor per aspect ratio (plus the interpolated-scale one) of every merged layer.
-    ``min_scale``/``max_scale`` would only size the anchors, so they do not enter here.
-    """
-    del min_scale, max_scale  # sizes are fixed at 1 (fixed_anchor_size)
-    centres = []
-    layer = 0
-    while layer < len(strides):
-        per_cell = 0
-        last = layer
-        while last < len(strides) and strides[last] == strides[layer]:
-            per_cell += len(aspect_ratios) + (1 if interpolated_scale_aspect_ratio > 0 else 0)
-            last += 1
-        fm = math.ceil(input_size / strides[layer])
-        ys, xs = np.meshgrid(np.arange(fm), np.arange(fm), indexing="ij")
-        cx = (xs.ravel() + anchor_offset) / fm
-        cy = (ys.ravel() + anchor_offset) / fm
-        centres.append(np.repeat(np.stack([cx, cy], axis=1), per_cell, axis=0))
-        layer = last
-    return np.concatenate(centres).astype(np.float32)
-
-
-def decode_detections(
-    regressors: np.ndarray, logits: np.ndarray, anchors: np.ndarray, min_score: float
-) -> list[Detection]:
-    """Boxes and keypoints of the anchors scoring ``>= min_score``, normalised to the detector
-    input (MediaPipe's TensorsToDetectionsCalculator with ``reverse_output_order``: x before y).
-    """
-    raw = regressors.reshape(len(anchors), -1).astype(np.float32)
-    scores = _sigmoid(np.clip(logits.reshape(-1), -DETECTOR_SCORE_CLIP, DETECTOR_SCORE_CLIP))
-    keep = np.nonzero(scores >= min_score)[0]
-    out = []
-    for i in keep:
-        ax, ay = anchors[i]
-        xc = raw[i, 0] / DETECTOR_COORD_SCALE + ax
-        yc = raw[i, 1] / DETECTOR_COORD_SCALE + ay
-        w = raw[i, 2] / DETECTOR_COORD_SCALE
-        h = raw[i, 3] / DETECTOR_COORD_SCALE
-        kp = raw[i, 4 : 4 + 2 * DETECTOR_NUM_KEYPOINTS].reshape(-1, 2) / DETECTOR_COORD_SCALE
-        kp = kp + np.array([ax, ay], np.float32)
-        out.append(
-            Detection(
-                box=(float(xc - w / 2), float(yc - h / 2), float(w), float(h)),
-                keypoints=kp.astype(np.float64),
-                score=float(scores[i]),
-            )
-        )
-    return out
-
-
-def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    ax0, ay0, aw, ah = a
-    bx0, by0, bw, bh = b
-    ix = max(0.0, min(ax0 + aw, bx0 + bw) - max(ax0, bx0))
-    iy = max(0.0, min(ay0 + ah, by0 + bh) - max(ay0, by0))
-    inter = ix * iy
-    union = aw * ah + bw * bh - inter
-    return inter / union if union > 0 else 0.0
-
-
-def weighted_nms(
-    detections: list[Detection], iou_threshold: float = NMS_IOU_THRESHOLD
-) -> list[Detection]:
-    """MediaPipe's weighted non-maximum suppression: take the best remaining detection, average
-    it with every remaining one that overlaps it by IoU > threshold (weights: scores; the score
-    stays the best one's), drop those, repeat. Output by decreasing score."""
-    remaining = sorted(detections, key=lambda d: -d.score)
-    out = []
-    while remaining:
-        best = remaining[0]
-        group, rest = [], []
-        for d in remaining:
-            (group if _iou(d.box, best.box) > iou_threshold else rest).append(d)
-        weights = np.array([d.score for d in group])
-        total = weights.sum()
-        corners = np.array(
-            [[d.box[0], d.box[1], d.box[0] + d.box[2], d.box[1] + d.box[3]] for d in group]
-        )
-        x0, y0, x1, y1 = (weights @ corners) / total
-        keypoints = np.tensordot(weights, np.stack([d.keypoints for d in group]), axes=1) / total
-        out.append(Detection(box=(x0, y0, x1 - x0, y1 - y0), keypoints=keypoints, score=best.score))
-        if len(rest) == len(remaining):
-            break
-        remaining = rest
-    return out
-
-
-def choose_person(detections: list[Detection]) -> Detection:
-    """The largest, most central detection: maximal ``area * (1 - d)``, ``area`` the box's share
-    of the frame, ``d`` its centre's distance to the frame centre over half the diagonal
-    (normalised coordinates, so the diagonal of the unit square)."""
-
-    def merit(d: Detection) -> float:
-        xmin, ymin, w, h = d.box
-        area = max(w, 0.0) * max(h, 0.0)
-        dist = math.hypot(xmin + w / 2 - 0.5, ymin + h / 2 - 0.5) / math.hypot(0.5, 0.5)
-        return area * max(1.0 - dist, 0.0)
-
-    return max(detections, key=merit)
-
-
-def roi_from_keypoints(
-    centre: np.ndarray, scale_point: np.ndarray, image_size: tuple[int, int]
-) -> Roi:
-    """MediaPipe's AlignmentPointsRectsCalculator + RectTransformationCalculator (scale 1.25,
-    square on the long side): normalised ``centre`` and ``scale_point`` -> rotated square ROI."""
-    w, h = image_size
-    x0, y0 = centre[0] * w, centre[1] * h
-    x1, y1 = scale_point[0] * w, scale_point[1] * h
-    side = 2.0 * math.hypot(x1 - x0, y1 - y0)
-    rotation = _normalize_radians(ROI_TARGET_ANGLE - math.atan2(-(y1 - y0), x1 - x0))
-    return Roi(
-        x_center=x0 / w,
-        y_center=y0 / h,
-        width=side / w * ROI_SCALE,
-        height=side / h * ROI_SCALE,
-        rotation=rotation,
-    )
 
 
 def _pad_roi(width: float, height: float, out_w: int, out_h: int) -> tuple[float, float, tuple]:
@@ -395,69 +227,13 @@ def refine_from_heatmap(
             continue
         r0, r1 = max(0, row - offset), min(hm_h, row + offset + 1)
         c0, c1 = max(0, col - offset), min(hm_w, col + offset + 1)
-        conf = _sigmoid(heatmap[r0:r1, c0:c1, i].astype(np.float64))
+        conf = sigmoid(heatmap[r0:r1, c0:c1, i].astype(np.float64))
         total = conf.sum()
         if conf.max() >= min_confidence and total > 0:
             rows, cols = np.mgrid[r0:r1, c0:c1]
             out[i, 0] = (cols * conf).sum() / hm_w / total
             out[i, 1] = (rows * conf).sum() / hm_h / total
     return out
-
-
-class LowPassFilter:
-    """MediaPipe's LowPassFilter, elementwise over an array: the first value passes, then
-    ``alpha * value + (1 - alpha) * previous output``."""
-
-    def __init__(self) -> None:
-        self.raw: np.ndarray | None = None
-        self.stored: np.ndarray | None = None
-
-    def apply(self, value: np.ndarray, alpha: np.ndarray | float) -> np.ndarray:
-        value = np.asarray(value, dtype=np.float64)
-        out = value if self.stored is None else alpha * value + (1.0 - alpha) * self.stored
-        self.raw, self.stored = value, out
-        return out
-
-
-class OneEuroFilter:
-    """MediaPipe's OneEuroFilter (util/filtering), elementwise over an array of coordinates.
-
-    The cutoff frequency grows with the filtered speed: ``min_cutoff + beta * |speed|``, the
-    speed in ``value_scale`` units per second (MediaPipe: 1 / the person's size in pixels, so
-    the filter is scale invariant). Timestamps in integer microseconds, as MediaPipe's packets;
-    the rate starts at ``frequency`` and is then measured from consecutive timestamps.
-    """
-
-    def __init__(self, min_cutoff: float, beta: float, derivate_cutoff: float = 1.0):
-        self.min_cutoff, self.beta, self.derivate_cutoff = min_cutoff, beta, derivate_cutoff
-        self.reset()
-
-    def reset(self) -> None:
-        self.frequency = 30.0
-        self.last_time_ns = 0
-        self.x = LowPassFilter()
-        self.dx = LowPassFilter()
-
-    def _alpha(self, cutoff: np.ndarray | float) -> np.ndarray | float:
-        te = 1.0 / self.frequency
-        tau = 1.0 / (2 * math.pi * cutoff)
-        return 1.0 / (1.0 + tau / te)
-
-    def apply(self, time_us: int, value_scale: float, value: np.ndarray) -> np.ndarray:
-        value = np.asarray(value, dtype=np.float64)
-        time_ns = int(time_us) * 1000
-        if self.last_time_ns >= time_ns:
-            return value
-        if self.last_time_ns != 0 and time_ns != 0:
-            self.frequency = 1.0 / ((time_ns - self.last_time_ns) * 1e-9)
-        self.last_time_ns = time_ns
-        if self.x.raw is None:
-            speed = np.zeros_like(value)
-        else:
-            speed = (value - self.x.raw) * value_scale * self.frequency
-        smoothed_speed = self.dx.apply(speed, self._alpha(self.derivate_cutoff))
-        cutoff = self.min_cutoff + self.beta * np.abs(smoothed_speed)
-        return self.x.apply(value, self._alpha(cutoff))
 
 
 def _session(path: str | os.PathLike, num_threads: int, what: str) -> Any:
@@ -694,7 +470,7 @@ class OnnxPoseDetector:
         d = min(self.landmark_dims, 3)
         xyz[:, :d] = raw[:, :d].astype(np.float32) / np.float32(s)
         visibility = (
-            _sigmoid(raw[:, 3].astype(np.float64)) if self.landmark_dims >= 4 else np.ones(len(raw))
+            sigmoid(raw[:, 3].astype(np.float64)) if self.landmark_dims >= 4 else np.ones(len(raw))
         )
         if self._outputs.heatmap is not None and self.heatmap_kernel > 0:
             heatmap = results[self._outputs.heatmap][0]
