@@ -19,17 +19,19 @@ from physmotion.body.rotations import quat_exp
 from physmotion.cameras.camera import look_at_camera, project, world_to_camera
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
-from physmotion.keypoints.simulated import (
+from physmotion.keypoints.noise import (
     BLAZEPOSE_MODEL_PATH,
     HMR,
     NoiseParams,
+    blazepose_params,
+    noise_params,
+)
+from physmotion.keypoints.simulated import (
     ar1_process,
     ar1_rho,
-    blazepose_params,
     make_keypoints_artifact,
-    noise_params,
     sequence_rng,
-    simulate_detections,
+    simulate_keypoints,
 )
 
 FPS = 50.0
@@ -77,7 +79,7 @@ def only(**kw) -> NoiseParams:
 
 def simulate(gt, params, seed=0, name="test/s/seq/c00", cam=None, fps=FPS):
     cam = cam or camera_for(gt)
-    return simulate_detections(gt, cam, fps, params, sequence_rng(seed, name)), cam
+    return simulate_keypoints(gt, cam, fps, params, sequence_rng(seed, name)), cam
 
 
 @pytest.fixture(scope="module")

@@ -4,14 +4,15 @@ The ``keypoints`` stage with backend ``simulated`` (paper section 3.1: a per-fra
 2D keypoints in pixels and 3D keypoints in camera coordinates, root-relative and up to scale).
 A static virtual camera (:mod:`physmotion.cameras.camera`) looks at the ground-truth motion and a
 seeded noise model turns the exact projection into detections. Every component is a parameter
-of :class:`NoiseParams`; zero disables it. Presets (see docs/keypoints.md for the tables and
-the calibration):
+of :class:`~physmotion.keypoints.noise.NoiseParams` (:mod:`physmotion.keypoints.noise`); zero
+disables it. Presets (see docs/keypoints.md for the tables and the calibration):
 
 * ``hmr``: an HMR-class per-frame network, calibrated so that the raw IK of its 3D keypoints
   has an MPJPE of about 78 mm and an e_smooth of about 9 mm at 50 fps, 11.5 mm at 25 fps
   (paper Table 3, HMR: 78.9 / 11.2 at 25 fps).
 * ``blazepose``: derived from the measured model ``resources/noise/blazepose_noise_model.json``
-  (BlazePose on the Pose2Sim demo, by the shared data team) by :func:`blazepose_params`.
+  (BlazePose on the Pose2Sim demo, by the shared data team) by
+  :func:`physmotion.keypoints.noise.blazepose_params`.
 
 Noise model, per component (2D in units of the person's image height ``h``, 3D in metres):
 
@@ -41,7 +42,6 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,13 +61,9 @@ from physmotion.cameras.camera import (
 )
 from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
+from physmotion.keypoints.noise import NoiseParams, noise_params
 
 _LOG = logging.getLogger(__name__)
-
-#: The bundled measured BlazePose noise model (a copy of shared/data/video's; see its _source).
-BLAZEPOSE_MODEL_PATH = (
-    Path(__file__).resolve().parents[2] / "resources" / "noise" / "blazepose_noise_model.json"
-)
 
 BACKENDS: tuple[str, ...] = ("simulated",)
 
@@ -75,322 +71,6 @@ _PARENTS = np.array(skeleton.PARENTS)
 _MIRROR = np.array(skeleton.MIRROR)
 _J = skeleton.NUM_JOINTS
 _B = skeleton.NUM_BONES
-
-
-def _per_joint(groups: Mapping[str, float], default: float = 1.0) -> tuple[float, ...]:
-    """A (24,) tuple from values per joint-name group (``knee`` -> left_knee, right_knee)."""
-    out = []
-    for name in skeleton.JOINT_NAMES:
-        base = name.removeprefix("left_").removeprefix("right_")
-        out.append(float(groups.get(base, default)))
-    return tuple(out)
-
-
-def _per_bone(groups: Mapping[str, float], default: float = 1.0) -> tuple[float, ...]:
-    """A (23,) tuple per bone (indexed by child joint) from values per child-joint group."""
-    return _per_joint(groups, default)[1:]
-
-
-# Relative 2D error of each keypoint, from the measured BlazePose per-joint multipliers (nose ->
-# head, foot_index -> ball of the foot, shoulders -> neck and collars, hips -> pelvis and
-# spine; the hands are not measured and take the foot_index value).
-JOINT_MULTIPLIER_2D: tuple[float, ...] = _per_joint(
-    {
-        "pelvis": 0.9, "hip": 0.9, "spine1": 0.9, "spine2": 0.9, "spine3": 0.85,
-        "knee": 0.9, "ankle": 0.95, "foot": 1.1, "neck": 0.85, "collar": 0.85, "head": 1.2,
-        "shoulder": 0.85, "elbow": 1.0, "wrist": 1.05, "hand": 1.1,
-    }
-)  # fmt: skip
-
-# Measured mean bone-direction errors of BlazePose 3D (degrees) per bone (child joint): hip
-# line, torso side, shoulder line, thigh, shank, foot, upper arm, forearm (hands: forearm).
-BLAZEPOSE_BONE_DIRECTION_DEG: tuple[float, ...] = _per_bone(
-    {
-        "hip": 19.0, "spine1": 8.5, "spine2": 8.5, "spine3": 8.5, "neck": 8.5, "head": 8.5,
-        "collar": 7.8, "shoulder": 7.8, "knee": 12.0, "ankle": 14.0, "foot": 34.0,
-        "elbow": 18.0, "wrist": 24.0, "hand": 24.0,
-    }
-)  # fmt: skip
-
-
-def _bone_direction_multiplier(deg: tuple[float, ...]) -> tuple[float, ...]:
-    d = np.asarray(deg, dtype=np.float64)
-    return tuple(float(v) for v in d / d.mean())
-
-
-@dataclass(frozen=True)
-class NoiseParams:
-    """Every parameter of the detection noise model; zero disables a component.
-
-    2D quantities (suffix ``_h``) are fractions of the person's image height ``h`` (the median
-    over frames of the vertical extent of the exact 2D joint projection, about the nose-to-foot
-    height), per image coordinate; they are converted to pixels with the simulated person's
-    ``h``. 3D quantities are metres (``_m``) or radians (``_rad``) in camera axes. Correlation
-    times (``_tau_s``) are seconds, rates per second (``_hz``), so every preset works at any
-    fps. An AR(1) process with correlation time tau has lag-1 autocorrelation
-    ``exp(-1 / (fps tau))``; tau 0 makes it white.
-    """
-
-    # -- 2D keypoints (fractions of h, per coordinate) --
-    white_2d_h: float = 0.0
-    bias_2d_h: float = 0.0
-    drift_2d_h: float = 0.0
-    drift_tau_2d_s: float = 0.1
-    drift_jump_rate_2d_hz: float = 0.0
-    drift_jump_fraction_2d: float = 0.0
-    common_mode_2d: float = 0.0
-    adjacent_corr_2d: float = 0.0
-    joint_multiplier_2d: tuple[float, ...] = (1.0,) * _J
-    # -- 3D keypoints (camera frame) --
-    bone_ratio_mean: tuple[float, ...] = (1.0,) * _B
-    bone_ratio_sigma: float = 0.0
-    dir_bias_rad: float = 0.0
-    dir_drift_rad: float = 0.0
-    dir_tau_s: float = 0.1
-    dir_jump_rate_hz: float = 0.0
-    dir_jump_fraction: float = 0.0
-    dir_multiplier: tuple[float, ...] = (1.0,) * _B
-    joint_white_3d_m: float = 0.0
-    joint_drift_3d_m: float = 0.0
-    joint_tau_3d_s: float = 0.1
-    depth_factor_3d: float = 1.0
-    frame_rotation_sigma_deg: float = 0.0
-    scale_sigma: float = 0.0
-    scale_tau_s: float = 0.0
-    scale_bias_sigma: float = 0.0
-    # -- outliers / occlusions --
-    outlier_rate: float = 0.0
-    outlier_burst_s: float = 0.1
-    outlier_median_h: float = 0.07
-    outlier_p90_h: float = 0.17
-    outlier_confidence: tuple[float, float] = (0.05, 0.3)
-    # -- whole-body left/right flips --
-    flip_rate_hz: float = 0.0
-    flip_duration_s: float = 0.3
-    # -- confidence of normal keypoints --
-    confidence_range: tuple[float, float] = (0.7, 1.0)
-    confidence_error_slope: float = 1.0
-    confidence_sigma: float = 0.05
-
-    def __post_init__(self) -> None:
-        checks = {
-            "joint_multiplier_2d": _J,
-            "bone_ratio_mean": _B,
-            "dir_multiplier": _B,
-            "outlier_confidence": 2,
-            "confidence_range": 2,
-        }
-        for name, n in checks.items():
-            value = getattr(self, name)
-            if len(value) != n:
-                raise InputError(f"keypoints.noise.{name}: expected {n} values, got {len(value)}")
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(math.isfinite(float(v)) for v in values):
-                raise InputError(f"keypoints.noise.{f.name}: must be finite, got {value}")
-            if f.name not in ("bone_ratio_mean",) and any(float(v) < 0 for v in values):
-                raise InputError(f"keypoints.noise.{f.name}: must be >= 0, got {value}")
-        for name in ("drift_jump_fraction_2d", "dir_jump_fraction", "common_mode_2d"):
-            if getattr(self, name) > 1:
-                raise InputError(f"keypoints.noise.{name}: must be in [0, 1]")
-        if self.adjacent_corr_2d > 0.5:
-            raise InputError("keypoints.noise.adjacent_corr_2d: must be in [0, 0.5]")
-        if self.outlier_rate >= 1:
-            raise InputError("keypoints.noise.outlier_rate: must be in [0, 1)")
-        if self.outlier_p90_h < self.outlier_median_h:
-            raise InputError("keypoints.noise.outlier_p90_h: must be >= outlier_median_h")
-        if min(self.bone_ratio_mean) <= 0:
-            raise InputError("keypoints.noise.bone_ratio_mean: must be > 0")
-        for name in ("outlier_confidence", "confidence_range"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi <= 1:
-                raise InputError(f"keypoints.noise.{name}: need 0 <= low <= high <= 1")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able values (tuples as lists)."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
-        }
-
-
-#: The HMR-class preset (calibration: docs/keypoints.md).
-HMR = NoiseParams(
-    white_2d_h=0.006,
-    bias_2d_h=0.007,
-    drift_2d_h=0.010,
-    drift_tau_2d_s=0.08,
-    common_mode_2d=0.1,
-    adjacent_corr_2d=0.3,
-    joint_multiplier_2d=JOINT_MULTIPLIER_2D,
-    bone_ratio_sigma=0.05,
-    dir_bias_rad=0.12,
-    dir_drift_rad=0.06,
-    dir_tau_s=0.6,
-    dir_multiplier=_bone_direction_multiplier(BLAZEPOSE_BONE_DIRECTION_DEG),
-    joint_white_3d_m=0.0025,
-    joint_drift_3d_m=0.0,
-    joint_tau_3d_s=0.1,
-    depth_factor_3d=2.0,
-    frame_rotation_sigma_deg=4.0,
-    scale_sigma=0.02,
-    scale_tau_s=0.05,
-    scale_bias_sigma=0.02,
-    outlier_rate=0.01,
-    outlier_burst_s=0.1,
-    outlier_median_h=0.07,
-    outlier_p90_h=0.17,
-)
-
-# Calibrated constants of the BlazePose mapping (docs/keypoints.md, "Calibration"): the mean
-# over bones of the per-axis sigma of the bone-direction perturbation (rad), set so the raw 3D
-# MPJPE matches the measured 115 mm; its correlation time (s), set so the simulated lag-1
-# autocorrelation of the bone-direction errors matches the measured 0.86 at 60 fps; the
-# per-joint 3D drift (m), set so the bone-length std over time matches the measured ~20 mm
-# (the measured per-joint AR(1) sigmas, 35/35/95 mm, are carried by the bone-direction
-# perturbations here, as the model's note recommends).
-BLAZEPOSE_DIR_SIGMA_RAD = 0.13
-BLAZEPOSE_DIR_TAU_S = 0.4
-BLAZEPOSE_JOINT_DRIFT_M = 0.003
-# Not measured (one subject, one clip): the per-sequence random spread of the bone-length
-# ratios about the measured mean ratios (``bone_ratio_mean``), a project choice.
-BLAZEPOSE_BONE_RATIO_SIGMA = 0.03
-# Not measured: the mean duration of an outlier burst (s).
-BLAZEPOSE_OUTLIER_BURST_S = 0.1
-
-
-def blazepose_params(path: str | os.PathLike = BLAZEPOSE_MODEL_PATH) -> NoiseParams:
-    """The ``blazepose`` preset, mapped from the measured model's generating parameters.
-
-    Mapping (the model's units: 2D fractions of h per coordinate at 60 fps; 3D mm at 60 fps):
-
-    * rho at 60 fps -> correlation time ``tau = -1 / (60 ln rho)`` (fps-free);
-    * jump probability per frame p at 60 fps -> rate ``60 p`` per second; the jumps' share of
-      the innovation variance ``p s_jump^2 / (sigma^2 (1 - rho^2))`` is kept;
-    * 3D per-joint clip bias vs AR(1) variance sets the bias/drift split of the bone-direction
-      perturbations, whose per-bone size follows the measured bone-direction errors;
-    * the per-frame scale (std, lag-1 autocorrelation), global scale spread, frame rotation,
-      depth/lateral ratio, bone-length ratios, outliers and flips are taken as measured.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: the BlazePose noise model is missing (bundled resource)")
-    with path.open() as fh:
-        m = json.load(fh)
-    fps0 = 60.0
-    d2, d3 = m["2d"], m["3d"]
-
-    def tau(rho: float) -> float:
-        return -1.0 / (fps0 * math.log(rho))
-
-    def jump_fraction(sigma: float, rho: float, p: float, s_jump: float) -> float:
-        return min(1.0, p * s_jump**2 / (sigma**2 * (1.0 - rho**2)))
-
-    inn2 = d2["ar1_innovations"]
-    rho2 = float(d2["ar1_rho_at_60fps"])
-    inn3 = d3["ar1_innovations"]
-    rho3 = np.asarray(d3["ar1_rho_at_60fps_xyz"], dtype=np.float64)
-    sig3 = np.asarray(d3["ar1_stationary_sigma_xyz"], dtype=np.float64)
-    jump3 = np.asarray(inn3["jump_sigma_xyz"], dtype=np.float64)
-    frac3 = float(
-        np.mean([jump_fraction(s, r, inn3["jump_prob_per_frame"], j)
-                 for s, r, j in zip(sig3, rho3, jump3, strict=True)])
-    )  # fmt: skip
-    bias3 = np.asarray(d3["per_joint_clip_bias_sigma_xyz"], dtype=np.float64)
-    bias_share = float((bias3**2).sum() / ((bias3**2).sum() + (sig3**2).sum()))
-    ratios = d3["bone_length_ratio_mono_over_gt"]
-    bone_ratio = _per_bone(
-        {
-            "knee": ratios["thigh"], "ankle": ratios["shank"],
-            "elbow": ratios["upper_arm"], "wrist": ratios["forearm"],
-        }
-    )  # fmt: skip
-    dirs = d3["bone_direction_error_deg_mostly_out_of_plane"]
-    dir_deg = _per_bone(
-        {
-            "hip": dirs["hip_line"], "spine1": dirs["torso_side"], "spine2": dirs["torso_side"],
-            "spine3": dirs["torso_side"], "neck": dirs["torso_side"], "head": dirs["torso_side"],
-            "collar": dirs["shoulder_line"], "shoulder": dirs["shoulder_line"],
-            "knee": dirs["thigh"], "ankle": dirs["shank"], "foot": dirs["foot"],
-            "elbow": dirs["upper_arm"], "wrist": dirs["forearm"], "hand": dirs["forearm"],
-        }
-    )  # fmt: skip
-    out = d2["outliers"]
-    flip = d2["left_right_flip"]
-    return NoiseParams(
-        white_2d_h=float(d2["white_sigma"]),
-        bias_2d_h=float(d2["per_joint_clip_bias_sigma"]),
-        drift_2d_h=float(d2["ar1_stationary_sigma"]),
-        drift_tau_2d_s=tau(rho2),
-        drift_jump_rate_2d_hz=fps0 * float(inn2["jump_prob_per_frame"]),
-        drift_jump_fraction_2d=jump_fraction(
-            d2["ar1_stationary_sigma"], rho2, inn2["jump_prob_per_frame"], inn2["jump_sigma"]
-        ),
-        common_mode_2d=float(d2["rigid_common_mode_variance_fraction"]),
-        adjacent_corr_2d=min(
-            0.5,
-            (d2["adjacent_joint_error_corr"] - d2["rigid_common_mode_variance_fraction"])
-            / (1.0 - d2["rigid_common_mode_variance_fraction"]),
-        ),
-        joint_multiplier_2d=JOINT_MULTIPLIER_2D,
-        bone_ratio_mean=bone_ratio,
-        bone_ratio_sigma=BLAZEPOSE_BONE_RATIO_SIGMA,
-        dir_bias_rad=BLAZEPOSE_DIR_SIGMA_RAD * math.sqrt(bias_share),
-        dir_drift_rad=BLAZEPOSE_DIR_SIGMA_RAD * math.sqrt(1.0 - bias_share),
-        dir_tau_s=BLAZEPOSE_DIR_TAU_S,
-        dir_jump_rate_hz=fps0 * float(inn3["jump_prob_per_frame"]),
-        dir_jump_fraction=frac3,
-        dir_multiplier=_bone_direction_multiplier(dir_deg),
-        joint_white_3d_m=float(d3["white_sigma"]) / 1000.0,
-        joint_drift_3d_m=BLAZEPOSE_JOINT_DRIFT_M,
-        joint_tau_3d_s=float(np.mean([tau(r) for r in rho3[:2]])),
-        depth_factor_3d=float(d3["depth_over_lateral_rms"]),
-        frame_rotation_sigma_deg=float(d3["frame_rotation_offset_deg"]) / math.sqrt(math.pi / 2),
-        scale_sigma=float(d3["per_frame_scale_std"]),
-        scale_tau_s=tau(float(d3["per_frame_scale_lag1_autocorr"])),
-        scale_bias_sigma=float(d3["global_scale_spread"]),
-        outlier_rate=float(out["rate"]),
-        outlier_burst_s=BLAZEPOSE_OUTLIER_BURST_S,
-        outlier_median_h=float(out["magnitude_median"]),
-        outlier_p90_h=float(out["magnitude_p90"]),
-        outlier_confidence=(0.05, 0.5),
-        flip_rate_hz=float(flip["whole_body_episodes_per_view_second"]),
-        flip_duration_s=float(flip["episode_duration_s"]),
-    )
-
-
-PRESETS: tuple[str, ...] = ("hmr", "blazepose")
-
-
-def noise_params(preset: str, overrides: Mapping[str, Any] | None = None) -> NoiseParams:
-    """The parameters of ``preset`` with ``overrides`` (``keypoints.noise``) applied.
-
-    Unknown presets or override keys are an ``InputError`` naming them; list values become
-    tuples (per-joint/per-bone arrays).
-    """
-    if preset == "hmr":
-        base = HMR
-    elif preset == "blazepose":
-        base = blazepose_params()
-    else:
-        raise InputError(
-            f"keypoints.preset: unknown preset '{preset}' (known: {', '.join(PRESETS)})"
-        )
-    overrides = dict(overrides or {})
-    known = {f.name for f in dataclasses.fields(NoiseParams)}
-    reject_unknown_keys(overrides, known, "keypoints.noise")
-    clean: dict[str, Any] = {}
-    for key, value in overrides.items():
-        default = getattr(base, key)
-        if isinstance(default, tuple):
-            if not isinstance(value, (list, tuple)):
-                raise InputError(f"keypoints.noise.{key}: expected a list of {len(default)}")
-            clean[key] = tuple(float(v) for v in value)
-        else:
-            if isinstance(value, (list, tuple, dict)):
-                raise InputError(f"keypoints.noise.{key}: expected a number, got {value!r}")
-            clean[key] = float(value)
-    return dataclasses.replace(base, **clean)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -539,60 +219,11 @@ def person_height_px(clean2d: np.ndarray, valid: np.ndarray | None = None) -> fl
     return float(np.nanmedian(extent))
 
 
-def simulate_detections(
-    gt: Mapping[str, np.ndarray],
-    camera: Camera,
-    fps: float,
-    params: NoiseParams,
-    rng: np.random.Generator,
-) -> dict[str, np.ndarray]:
-    """Simulated 2D/3D keypoints with confidences for a ground-truth motion.
-
-    Args:
-        gt: ground truth with ``joints`` (T, 24, 3) world positions (m). Other fields of the
-            ingest artifact (``root_quat``, ``local_quat``, ``bone_lengths``) are accepted and
-            not needed: the biased skeleton scales each GT bone vector by its length ratio,
-            which equals FK of the GT rotations with the biased lengths.
-        camera: the static camera.
-        fps: frame rate (sets the AR(1) correlations and the burst/flip rates).
-        params: the noise model.
-        rng: the sequence's generator (:func:`sequence_rng`).
-
-    Returns:
-        ``keypoints2d`` (T, 24, 2) px; ``keypoints3d`` (T, 24, 3) camera frame, pelvis-relative,
-        m, times the per-frame ``scale``; ``confidence`` (T, 24) in [0, 1]; diagnostics:
-        ``clean2d`` (T, 24, 2) the exact projection, ``clean3d`` (T, 24, 3) ``R (joints -
-        pelvis)``, ``outlier`` (T, 24) bool, ``flip`` (T,) bool, ``scale`` (T,),
-        ``visible`` (T, 24) bool (inside the image and in front of the camera),
-        ``bone_lengths`` (23,) the biased GT bone lengths (median over frames), and scalars
-        ``person_height_px``, ``person_height_m``. Every per-keypoint output is in output-label
-        order (after flips).
-    """
-    if "joints" not in gt:
-        raise InputError("ground truth: no 'joints' dataset")
-    joints = np.asarray(gt["joints"], dtype=np.float64)
-    if joints.ndim != 3 or joints.shape[1:] != (_J, 3):
-        raise InputError(f"ground truth joints: expected (T, {_J}, 3), got {joints.shape}")
-    if fps <= 0:
-        raise InputError(f"fps must be > 0, got {fps}")
-    n = joints.shape[0]
-    p = params
-    streams = dict(zip(_STREAMS, rng.spawn(len(_STREAMS)), strict=True))
-
-    # Exact camera-frame joints and projection.
-    cam_joints = world_to_camera(joints, camera)
-    clean2d = project_camera(cam_joints, camera)
-    in_front = cam_joints[..., 2] > 1e-6
-    h_px = person_height_px(clean2d, in_front)
-    if not (math.isfinite(h_px) and h_px > 1.0):
-        raise InputError(
-            f"the person is not in view of the camera (image height {h_px:.3g} px); "
-            "check keypoints.camera (distance_m, height_m, azimuth_deg)"
-        )
-    h_m = float(np.median(joints[..., 2].max(axis=1) - joints[..., 2].min(axis=1)))
-    clean3d = cam_joints - cam_joints[:, :1]
-
-    # ---- 2D ----
+def _error_2d(
+    streams: Mapping[str, np.random.Generator], p: NoiseParams, n: int, fps: float
+) -> np.ndarray:
+    """(n, 24, 2) 2D error in units of ``h`` before outliers: per-sequence bias plus AR(1) drift
+    (with its common-mode share, mixed with the parent's), white jitter, per-joint multipliers."""
     mult2d = np.asarray(p.joint_multiplier_2d)[None, :, None]
     bias2d = _normal(streams["bias2d"], (1, _J, 2), p.bias_2d_h)
     drift2d = ar1_process(
@@ -608,10 +239,14 @@ def simulate_detections(
         slow = math.sqrt(1.0 - p.common_mode_2d) * slow + math.sqrt(p.common_mode_2d) * common
     slow = _adjacent_mix(slow, p.adjacent_corr_2d)
     white2d = _normal(streams["white2d"], (n, _J, 2), p.white_2d_h)
-    err2d_h = mult2d * (slow + white2d)
+    return mult2d * (slow + white2d)
 
-    # Outlier / occlusion bursts (per keypoint): a displacement constant over the burst.
-    g = streams["outliers"]
+
+def _outlier_bursts(
+    g: np.random.Generator, p: NoiseParams, n: int, fps: float, h_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Outlier / occlusion bursts per keypoint, a displacement constant over each burst: the
+    (n, 24) mask, the 2D displacement (units of ``h``) and the 3D one (m)."""
     outlier = np.zeros((n, _J), dtype=bool)
     out2d = np.zeros((n, _J, 2))
     out3d = np.zeros((n, _J, 3))
@@ -630,9 +265,20 @@ def simulate_detections(
             ep = np.where(outlier, episode, 0)
             out2d = np.where(outlier[..., None], (mag[:, None] * dir2)[ep], 0.0)
             out3d = np.where(outlier[..., None], (h_m * mag[:, None] * dir3)[ep], 0.0)
-    kp2d = clean2d + h_px * (err2d_h + out2d)
+    return outlier, out2d, out3d
 
-    # ---- 3D ----
+
+def _keypoints_3d(
+    streams: Mapping[str, np.random.Generator],
+    p: NoiseParams,
+    joints: np.ndarray,
+    camera: Camera,
+    fps: float,
+    out3d: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The noisy 3D keypoints (camera frame, pelvis-relative, times the scale), the biased bone
+    lengths (n, 23, 1) and the per-frame scale (n,) (module docstring, "3D")."""
+    n = joints.shape[0]
     axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
     g = streams["bones"]
     ratio = np.asarray(p.bone_ratio_mean) * (1.0 + _normal(g, (_B,), p.bone_ratio_sigma))
@@ -669,22 +315,31 @@ def simulate_detections(
         1.0 + ar1_process(streams["scale_drift"], (n,), p.scale_sigma, p.scale_tau_s, fps)
     )
     kp3d *= scale[:, None, None]
+    return kp3d, bone_len, scale
 
-    # ---- confidence (from each keypoint's own error, before label flips) ----
+
+def _confidence(
+    streams: Mapping[str, np.random.Generator],
+    p: NoiseParams,
+    err_h: np.ndarray,
+    outlier: np.ndarray,
+) -> np.ndarray:
+    """(n, 24) confidence from each keypoint's own 2D error ``err_h`` (units of ``h``), before
+    label flips; outliers get the low ``outlier_confidence`` range."""
     g = streams["confidence"]
     lo, hi = p.confidence_range
-    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
     conf = np.clip(
-        hi - p.confidence_error_slope * err_h + _normal(g, (n, _J), p.confidence_sigma),
-        lo,
-        hi,
+        hi - p.confidence_error_slope * err_h + _normal(g, err_h.shape, p.confidence_sigma), lo, hi
     )
     olo, ohi = p.outlier_confidence
     if outlier.any():
-        u = streams["confidence_outlier"].random((n, _J))
+        u = streams["confidence_outlier"].random(err_h.shape)
         conf = np.where(outlier, olo + (ohi - olo) * u, conf)
+    return conf
 
-    # ---- whole-body left/right label flips ----
+
+def _flip_frames(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> np.ndarray:
+    """(n,) True on the frames whose left/right labels are swapped (bursts of frames)."""
     flip = np.zeros(n, dtype=bool)
     if p.flip_rate_hz > 0:
         mean_on = max(1.0, p.flip_duration_s * fps)
@@ -694,26 +349,94 @@ def simulate_detections(
                 "keypoints.noise: flip_rate_hz x flip_duration_s must be < 1 "
                 f"(got {p.flip_rate_hz} x {p.flip_duration_s})"
             )
-        flip = burst_mask(streams["flips"], n, 1, mean_on, mean_off)[0][:, 0]
+        flip = burst_mask(g, n, 1, mean_on, mean_off)[0][:, 0]
+    return flip
+
+
+def _checked_joints(gt: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
+    """The ground truth's (T, 24, 3) ``joints`` as float64; ``InputError`` for a missing or
+    misshapen dataset or a rate that is not positive."""
+    if "joints" not in gt:
+        raise InputError("ground truth: no 'joints' dataset")
+    joints = np.asarray(gt["joints"], dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (_J, 3):
+        raise InputError(f"ground truth joints: expected (T, {_J}, 3), got {joints.shape}")
+    if fps <= 0:
+        raise InputError(f"fps must be > 0, got {fps}")
+    return joints
+
+
+def simulate_keypoints(
+    gt: Mapping[str, np.ndarray],
+    camera: Camera,
+    fps: float,
+    params: NoiseParams,
+    rng: np.random.Generator,
+) -> dict[str, np.ndarray]:
+    """Simulated 2D/3D keypoints with confidences for a ground-truth motion.
+
+    Args:
+        gt: ground truth with ``joints`` (T, 24, 3) world positions (m). Other fields of the
+            ingest artifact (``root_quat``, ``local_quat``, ``bone_lengths``) are accepted and
+            not needed: the biased skeleton scales each GT bone vector by its length ratio,
+            which equals FK of the GT rotations with the biased lengths.
+        camera: the static camera.
+        fps: frame rate (sets the AR(1) correlations and the burst/flip rates).
+        params: the noise model.
+        rng: the sequence's generator (:func:`sequence_rng`).
+
+    Returns:
+        ``keypoints2d`` (T, 24, 2) px; ``keypoints3d`` (T, 24, 3) camera frame, pelvis-relative,
+        m, times the per-frame ``scale``; ``confidence`` (T, 24) in [0, 1]; diagnostics:
+        ``clean2d`` (T, 24, 2) the exact projection, ``clean3d`` (T, 24, 3) ``R (joints -
+        pelvis)``, ``outlier`` (T, 24) bool, ``flip`` (T,) bool, ``scale`` (T,),
+        ``visible`` (T, 24) bool (inside the image and in front of the camera),
+        ``bone_lengths`` (23,) the biased GT bone lengths (median over frames), and scalars
+        ``person_height_px``, ``person_height_m``. Every per-keypoint output is in output-label
+        order (after flips).
+    """
+    joints = _checked_joints(gt, fps)
+    n = joints.shape[0]
+    streams = dict(zip(_STREAMS, rng.spawn(len(_STREAMS)), strict=True))
+
+    # Exact camera-frame joints and projection.
+    cam_joints = world_to_camera(joints, camera)
+    clean2d = project_camera(cam_joints, camera)
+    in_front = cam_joints[..., 2] > 1e-6
+    h_px = person_height_px(clean2d, in_front)
+    if not (math.isfinite(h_px) and h_px > 1.0):
+        raise InputError(
+            f"the person is not in view of the camera (image height {h_px:.3g} px); "
+            "check keypoints.camera (distance_m, height_m, azimuth_deg)"
+        )
+    h_m = float(np.median(joints[..., 2].max(axis=1) - joints[..., 2].min(axis=1)))
+
+    err2d_h = _error_2d(streams, params, n, fps)
+    outlier, out2d, out3d = _outlier_bursts(streams["outliers"], params, n, fps, h_m)
+    kp2d = clean2d + h_px * (err2d_h + out2d)
+    kp3d, bone_len, scale = _keypoints_3d(streams, params, joints, camera, fps, out3d)
+    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    conf = _confidence(streams, params, err_h, outlier)
+
+    # Whole-body left/right label flips.
+    flip = _flip_frames(streams["flips"], params, n, fps)
+    front = in_front.copy()
     if flip.any():
         kp2d[flip] = kp2d[flip][:, _MIRROR]
         kp3d[flip] = kp3d[flip][:, _MIRROR]
         conf[flip] = conf[flip][:, _MIRROR]
         outlier = outlier.copy()
         outlier[flip] = outlier[flip][:, _MIRROR]
+        front[flip] = front[flip][:, _MIRROR]
 
     # Keypoints outside the image, or joints behind the camera, have confidence 0.
-    front = in_front.copy()
-    front[flip] = front[flip][:, _MIRROR]
     visible = in_image(kp2d, camera) & front & np.isfinite(kp2d).all(axis=-1)
-    conf = np.where(visible, conf, 0.0)
-
     return {
         "keypoints2d": kp2d,
         "keypoints3d": kp3d,
-        "confidence": conf,
+        "confidence": np.where(visible, conf, 0.0),
         "clean2d": clean2d,
-        "clean3d": clean3d,
+        "clean3d": cam_joints - cam_joints[:, :1],
         "outlier": outlier,
         "flip": flip,
         "scale": scale,
@@ -757,6 +480,43 @@ class KeypointsConfig:
         return out
 
 
+def _stage_camera(
+    camera_config: Mapping[str, Any], gt: Mapping[str, np.ndarray], ground_shift_m: float
+) -> tuple[Camera, dict[str, Any]]:
+    """The camera of ``keypoints.camera`` and the settings recorded for it: a calibrated camera
+    moved by the ingest's ``ground_shift_m`` where the section names one (Human3.6M), else the
+    virtual one placed around the motion ``gt``."""
+    if "calibration" in camera_config:  # a real, calibrated camera (Human3.6M)
+        reject_unknown_keys(camera_config, ("calibration", "name"), "keypoints.camera")
+        name = camera_config["name"]
+        camera = calibrated_camera(camera_config["calibration"], name, ground_shift_m)
+        return camera, dict(camera_config)
+    camera = camera_from_config(gt["root_pos"], gt["root_quat"], camera_config)
+    return camera, {**DEFAULT_CAMERA, **camera_config}
+
+
+def _artifact_datasets(
+    det: Mapping[str, np.ndarray], camera: Camera
+) -> dict[str, tuple[np.ndarray, str]]:
+    """The datasets of the simulated ``keypoints.h5``, with units: the keypoints, ``camera/*``
+    and the noise diagnostics under ``noise/*``."""
+    return {
+        "keypoints2d": (det["keypoints2d"], "px"),
+        "keypoints3d": (det["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
+        "confidence": (det["confidence"], "1"),
+        **camera_artifact_datasets(camera),
+        "noise/clean2d": (det["clean2d"], "px"),
+        "noise/clean3d": (det["clean3d"], "m (camera frame, root-relative)"),
+        "noise/outlier": (det["outlier"], "bool"),
+        "noise/flip": (det["flip"], "bool"),
+        "noise/visible": (det["visible"], "bool"),
+        "noise/scale": (det["scale"], "1"),
+        "noise/bone_lengths": (det["bone_lengths"], "m"),
+        "noise/person_height_px": (det["person_height_px"], "px"),
+        "noise/person_height_m": (det["person_height_m"], "m"),
+    }
+
+
 def make_keypoints_artifact(
     ingest_path: str | os.PathLike,
     out_path: str | os.PathLike,
@@ -788,7 +548,7 @@ def make_keypoints_artifact(
             copied from the ingest artifact.
 
     Returns:
-        The output of :func:`simulate_detections` plus ``camera/*`` arrays.
+        The output of :func:`simulate_keypoints` plus ``camera/*`` arrays.
     """
     log = log or _LOG
     cfg = KeypointsConfig.from_mapping(keypoints_config)
@@ -796,17 +556,12 @@ def make_keypoints_artifact(
     art = Artifact(ingest_path)
     in_fps = artifact_fps(art, fps, log)
     gt = {name: art.read(name) for name in ("joints", "root_pos", "root_quat")}
-    if "calibration" in cfg.camera:  # a real, calibrated camera (Human3.6M)
-        reject_unknown_keys(cfg.camera, ("calibration", "name"), "keypoints.camera")
-        shift = float(art.attrs.get("ground_shift_m", 0.0))
-        camera = calibrated_camera(cfg.camera["calibration"], cfg.camera["name"], shift)
-        camera_config: dict[str, Any] = dict(cfg.camera)
-    else:
-        camera = camera_from_config(gt["root_pos"], gt["root_quat"], cfg.camera)
-        camera_config = {**DEFAULT_CAMERA, **cfg.camera}
+    camera, camera_config = _stage_camera(
+        cfg.camera, gt, float(art.attrs.get("ground_shift_m", 0.0))
+    )
     attrs = sequence_attrs(art, metadata)
     rng_name = "/".join(str(attrs.get(k, "")) for k in ("dataset", "subject", "sequence", "chunk"))
-    det = simulate_detections(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
+    det = simulate_keypoints(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
     n_conf = float((det["confidence"] > 0).mean())
     log.info(
         "keypoints: %d frames, preset %s, seed %d (%s), person %.0f px high, %.1f%% keypoints "
@@ -818,26 +573,11 @@ def make_keypoints_artifact(
     det["camera/R"] = camera.R
     det["camera/t"] = camera.t
     det["camera/image_size"] = np.asarray(camera.image_size, dtype=np.int64)
-    datasets = {
-        "keypoints2d": (det["keypoints2d"], "px"),
-        "keypoints3d": (det["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
-        "confidence": (det["confidence"], "1"),
-        **camera_artifact_datasets(camera),
-        "noise/clean2d": (det["clean2d"], "px"),
-        "noise/clean3d": (det["clean3d"], "m (camera frame, root-relative)"),
-        "noise/outlier": (det["outlier"], "bool"),
-        "noise/flip": (det["flip"], "bool"),
-        "noise/visible": (det["visible"], "bool"),
-        "noise/scale": (det["scale"], "1"),
-        "noise/bone_lengths": (det["bone_lengths"], "m"),
-        "noise/person_height_px": (det["person_height_px"], "px"),
-        "noise/person_height_m": (det["person_height_m"], "m"),
-    }
     write_artifact(
         out_path,
         stage="keypoints",
         fps=in_fps,
-        datasets=datasets,
+        datasets=_artifact_datasets(det, camera),
         config={
             "backend": cfg.backend,
             "seed": cfg.seed,

@@ -4,7 +4,7 @@ import sys
 from physmotion.workflow import cluster as cluster_model
 from physmotion.workflow.config import ConfigError, evaluation_rates, load_schema, validate_config
 from physmotion.workflow.dag import build_chunk_table, enabled_datasets, fitted_datasets
-from physmotion.keypoints.simulated import noise_params
+from physmotion.keypoints.noise import noise_params
 from physmotion.errors import InputError
 from physmotion.keypoints.precomputed import check_detections_listed
 from physmotion.synthesis.settings import workflow_train_config
