@@ -16,7 +16,7 @@ from pathlib import Path
 
 from physmotion.errors import InputError
 from physmotion.io.artifacts import ArtifactError
-from physmotion.keypoints.precomputed import detections_from_artifact, write_detections
+from physmotion.keypoints.detections_file import detections_from_artifact, write_detections
 
 SUFFIX = {"h5": ".h5", "npz": ".npz", "jsonl": ".jsonl"}
 

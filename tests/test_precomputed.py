@@ -19,13 +19,13 @@ from conftest import REPO, RESOURCES, bundled_skeleton_options, default_config
 from physmotion.body import skeleton
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
+from physmotion.keypoints.detections_file import read_detections
 from physmotion.keypoints.layouts import get_layout
 from physmotion.keypoints.precomputed import (
     SequenceClock,
     check_span,
     make_precomputed_keypoints_artifact,
     precomputed_keypoints,
-    read_detections,
 )
 
 J = skeleton.JOINT_NAMES.index
