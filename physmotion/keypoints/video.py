@@ -186,6 +186,29 @@ def video_keypoints(
     }
 
 
+def _artifact_datasets(
+    out: Mapping[str, Any], dets: VideoLandmarks
+) -> dict[str, tuple[np.ndarray, str]]:
+    """The datasets of the video ``keypoints.h5``, with units: :func:`video_keypoints`'s
+    output, the camera with its lens, and the raw detections under ``video/*``."""
+    camera: Camera = out["camera"]
+    distortion = camera.distortion  # no distortion where the floor gave the camera
+    # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
+    distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
+    return {
+        "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
+        "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
+        "confidence": (out["confidence"], "1"),
+        **camera_artifact_datasets(camera),
+        "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
+        "video/frames": (dets.frames, "video frame index"),
+        "video/image": (dets.image, "px (distorted, detector labels)"),
+        "video/world": (dets.world, "m (detector's 3D, camera-aligned axes)"),
+        "video/confidence": (dets.confidence, "1"),
+        "video/flipped": (out["flipped"], "bool"),
+    }
+
+
 def make_video_keypoints_artifact(
     video_path: str | os.PathLike,
     out_path: str | os.PathLike,
@@ -218,7 +241,6 @@ def make_video_keypoints_artifact(
         detector.close()
     repair = bool((keypoints_config.get("video") or {}).get("repair_flips", True))
     out = video_keypoints(dets, fps, start, stop, calibrated, dataset.get("focal_px"), repair)
-    camera: Camera = out["camera"]
     found = float((dets.confidence.max(axis=1) > 0).mean())
     log.info(
         "keypoints: %s, frames %d..%d of %d at %.3g fps -> %d frames at %g fps; person found in "
@@ -227,21 +249,6 @@ def make_video_keypoints_artifact(
         int(out["flipped"].sum()) if repair else 0,
         "calibrated" if calibrated is not None else "estimated from the floor",
     )  # fmt: skip
-    distortion = camera.distortion  # no distortion where the floor gave the camera
-    # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
-    distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
-    datasets = {
-        "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
-        "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
-        "confidence": (out["confidence"], "1"),
-        **camera_artifact_datasets(camera),
-        "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
-        "video/frames": (dets.frames, "video frame index"),
-        "video/image": (dets.image, "px (distorted, detector labels)"),
-        "video/world": (dets.world, "m (detector's 3D, camera-aligned axes)"),
-        "video/confidence": (dets.confidence, "1"),
-        "video/flipped": (out["flipped"], "bool"),
-    }
     config = {
         "backend": backend,
         "layout": dets.layout,
@@ -256,7 +263,7 @@ def make_video_keypoints_artifact(
         out_path,
         stage="keypoints",
         fps=fps,
-        datasets=datasets,
+        datasets=_artifact_datasets(out, dets),
         config=config,
         inputs=[os.fspath(video_path)],
         attrs={
