@@ -79,7 +79,7 @@ it: large where the plane has no leverage), ``root_valid_frames``, ``iterations`
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -301,6 +301,116 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, c))))
 
 
+def _usable_feet(
+    kp2: np.ndarray, kp3: np.ndarray, conf: np.ndarray, min_confidence: float
+) -> np.ndarray:
+    """(T, 4) True where a foot keypoint (:data:`FOOT_JOINTS`) is confident and finite in 2D
+    and 3D; ``InputError`` where none is."""
+    feet = list(FOOT_JOINTS)
+    foot_ok = (
+        (conf[:, feet] >= min_confidence)
+        & np.isfinite(kp2[:, feet]).all(-1)
+        & np.isfinite(kp3[:, feet]).all(-1)
+    )
+    if not foot_ok.any():
+        names = ", ".join(skeleton.JOINT_NAMES[j] for j in feet)
+        raise InputError(
+            f"ground plane: no foot keypoint ({names}) has confidence >= "
+            f"{min_confidence} in any of the {kp2.shape[0]} frames: the floor cannot be "
+            "found; film the whole body including the feet, or give the camera's extrinsics "
+            "(a calibration file)"
+        )
+    return foot_ok
+
+
+class _FloorFit(NamedTuple):
+    """The floor ``n . x + h = 0`` (camera frame, ``n`` up) and what it was fitted to: the
+    support ``points`` with their robust ``weights``, their ``frames``, the ``balance`` vectors
+    of the prior, the number of ``iterations``."""
+
+    n: np.ndarray
+    h: float
+    points: np.ndarray
+    weights: np.ndarray
+    frames: np.ndarray
+    balance: np.ndarray
+    iterations: int
+
+
+def _fit_floor(
+    feet_cam: np.ndarray,
+    foot_ok: np.ndarray,
+    speed: np.ndarray,
+    com: np.ndarray,
+    midfoot: np.ndarray,
+    side_ok: np.ndarray,
+    opt: dict,
+) -> _FloorFit:
+    """Steps 3-6 of the module docstring on the foot joints ``feet_cam`` (T, 4, 3, camera
+    frame): support points for the current up direction, the plane with robust weights and the
+    balance prior, repeated from the mean balance vector until the normal stops moving."""
+    clearance = np.array(FOOT_CLEARANCE_M)
+    # start: the balance vector over both feet (no stance selection yet)
+    n = _mean_direction(_balance_vectors(com, midfoot, side_ok))
+    if n is None:
+        n = np.array([0.0, -1.0, 0.0])
+    reference = np.array([0.0, -1.0, 0.0])
+    h = None
+    iterations = 0
+    previous_support = None
+    for iteration in range(1, int(opt["max_iterations"]) + 1):
+        iterations = iteration
+        candidates = feet_cam - clearance[None, :, None] * n
+        support = _support(candidates, foot_ok, speed, n, opt)
+        same_support = previous_support is not None and np.array_equal(support, previous_support)
+        previous_support = support
+        frames, joints = np.nonzero(support)
+        points = candidates[frames, joints]
+        sigma = _point_sigma(points, n, opt)
+        if h is None:
+            weights = np.ones(points.shape[0])
+        else:
+            u = (points @ n + h) / (opt["robust_k"] * sigma)
+            weights = np.where(np.abs(u) < 1.0, (1.0 - u**2) ** 2, 0.0)
+            if weights.sum() <= 0:
+                weights = np.ones(points.shape[0])
+        support_side = np.stack([support[:, [0, 2]].any(1), support[:, [1, 3]].any(1)], 1)
+        balance = _balance_vectors(com, midfoot, side_ok & support_side)
+        if not np.isfinite(opt["balance_sigma_rad"]):
+            balance = np.zeros((0, 3))
+        n_new, h = _plane_with_prior(
+            points, weights / sigma**2, balance, opt["balance_sigma_rad"], reference
+        )
+        moved = math.acos(min(1.0, float(n_new @ n)))
+        n = n_new
+        if moved < 1e-9 or (same_support and moved < 1e-6):
+            break
+    return _FloorFit(n, h, points, weights, frames, balance, iterations)
+
+
+def _diagnostics(fit: _FloorFit, root_valid_frames: int) -> dict[str, Any]:
+    """The estimate's **Diagnostics** (module docstring)."""
+    n, h, points, weights = fit.n, fit.h, fit.points, fit.weights
+    residual = points @ n + h
+    pitch, roll = camera_tilt(n)
+    w_ok = weights > 0
+    plane_only, _ = _plane_with_prior(points, np.maximum(weights, 1e-12), fit.balance, np.inf, n)
+    mean_balance = _mean_direction(fit.balance)
+    return {
+        "camera_height_m": float(h),
+        "pitch_deg": pitch,
+        "roll_deg": roll,
+        "frames_used": int(np.unique(fit.frames[w_ok]).size),
+        "points_used": int(w_ok.sum()),
+        "plane_rms_m": float(np.sqrt((weights * residual**2).sum() / max(weights.sum(), 1e-12))),
+        "balance_tilt_deg": _angle_deg(mean_balance, n) if mean_balance is not None else None,
+        "plane_only_tilt_deg": _angle_deg(plane_only, n),
+        "root_valid_frames": root_valid_frames,
+        "iterations": fit.iterations,
+        "up_camera": n.tolist(),
+    }
+
+
 def estimate_camera_pose(
     keypoints2d: np.ndarray,
     keypoints3d: np.ndarray,
@@ -344,19 +454,7 @@ def estimate_camera_pose(
     _check_inputs(kp2, kp3, conf, K)
 
     feet = list(FOOT_JOINTS)
-    foot_ok = (
-        (conf[:, feet] >= opt["min_confidence"])
-        & np.isfinite(kp2[:, feet]).all(-1)
-        & np.isfinite(kp3[:, feet]).all(-1)
-    )
-    if not foot_ok.any():
-        names = ", ".join(skeleton.JOINT_NAMES[j] for j in feet)
-        raise InputError(
-            f"ground plane: no foot keypoint ({names}) has confidence >= "
-            f"{opt['min_confidence']} in any of the {kp2.shape[0]} frames: the floor cannot be "
-            "found; film the whole body including the feet, or give the camera's extrinsics "
-            "(a calibration file)"
-        )
+    foot_ok = _usable_feet(kp2, kp3, conf, opt["min_confidence"])
 
     root, root_valid = solve_root_translation(kp2, kp3, conf, K)
     joints_cam = kp3 + root[:, None, :]
@@ -365,46 +463,11 @@ def estimate_camera_pose(
     speed = np.nan_to_num(px_speed * root[:, None, 2] / K[0, 0], nan=np.inf)
     com = centre_of_mass_proxy(kp3, conf)
 
-    clearance = np.array(FOOT_CLEARANCE_M)
     midfoot = 0.5 * (kp3[:, [feet[0], feet[1]]] + kp3[:, [feet[2], feet[3]]])  # (T, 2, 3)
     side_ok = np.stack([foot_ok[:, [0, 2]].all(1), foot_ok[:, [1, 3]].all(1)], 1)
     side_ok &= np.isfinite(midfoot).all(-1)
-    # start: the balance vector over both feet (no stance selection yet)
-    n = _mean_direction(_balance_vectors(com, midfoot, side_ok))
-    if n is None:
-        n = np.array([0.0, -1.0, 0.0])
-    reference = np.array([0.0, -1.0, 0.0])
-    h = None
-    iterations = 0
-    previous_support = None
-    for iteration in range(1, int(opt["max_iterations"]) + 1):
-        iterations = iteration
-        candidates = joints_cam[:, feet] - clearance[None, :, None] * n
-        support = _support(candidates, foot_ok, speed, n, opt)
-        same_support = previous_support is not None and np.array_equal(support, previous_support)
-        previous_support = support
-        frames, joints = np.nonzero(support)
-        points = candidates[frames, joints]
-        sigma = _point_sigma(points, n, opt)
-        if h is None:
-            weights = np.ones(points.shape[0])
-        else:
-            u = (points @ n + h) / (opt["robust_k"] * sigma)
-            weights = np.where(np.abs(u) < 1.0, (1.0 - u**2) ** 2, 0.0)
-            if weights.sum() <= 0:
-                weights = np.ones(points.shape[0])
-        support_side = np.stack([support[:, [0, 2]].any(1), support[:, [1, 3]].any(1)], 1)
-        balance = _balance_vectors(com, midfoot, side_ok & support_side)
-        if not np.isfinite(opt["balance_sigma_rad"]):
-            balance = np.zeros((0, 3))
-        n_new, h = _plane_with_prior(
-            points, weights / sigma**2, balance, opt["balance_sigma_rad"], reference
-        )
-        moved = math.acos(min(1.0, float(n_new @ n)))
-        n = n_new
-        if moved < 1e-9 or (same_support and moved < 1e-6):
-            break
-    residual = points @ n + h
+    fit = _fit_floor(joints_cam[:, feet], foot_ok, speed, com, midfoot, side_ok, opt)
+    n, h = fit.n, fit.h
 
     if h <= 0:
         raise InputError(
@@ -412,22 +475,4 @@ def estimate_camera_pose(
             "not show a person standing on a floor below the camera (check the intrinsics and "
             "that the feet are detected)"
         )
-    camera = camera_from_floor(n, h, K, image_size)
-    pitch, roll = camera_tilt(n)
-    w_ok = weights > 0
-    plane_only, _ = _plane_with_prior(points, np.maximum(weights, 1e-12), balance, np.inf, n)
-    mean_balance = _mean_direction(balance)
-    diagnostics: dict[str, Any] = {
-        "camera_height_m": float(h),
-        "pitch_deg": pitch,
-        "roll_deg": roll,
-        "frames_used": int(np.unique(frames[w_ok]).size),
-        "points_used": int(w_ok.sum()),
-        "plane_rms_m": float(np.sqrt((weights * residual**2).sum() / max(weights.sum(), 1e-12))),
-        "balance_tilt_deg": _angle_deg(mean_balance, n) if mean_balance is not None else None,
-        "plane_only_tilt_deg": _angle_deg(plane_only, n),
-        "root_valid_frames": int(root_valid.sum()),
-        "iterations": iterations,
-        "up_camera": n.tolist(),
-    }
-    return camera, diagnostics
+    return camera_from_floor(n, h, K, image_size), _diagnostics(fit, int(root_valid.sum()))
