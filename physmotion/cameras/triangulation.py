@@ -199,34 +199,17 @@ def _weighted_mean(
         return np.where(wsum > 0, total / np.where(wsum > 0, wsum, 1.0), np.nan)
 
 
-def triangulate_with_flips(
+def _check_flip_inputs(
     pixels: np.ndarray,
     weights: np.ndarray,
     cameras: Sequence[Camera],
     mirror: Sequence[int],
-    global_labels: str = "majority",
-    robust_scale_px: float = DEFAULT_ROBUST_SCALE_PX,
-    refine_iterations: int = 2,
-) -> Triangulation:
-    """Triangulate a person seen in V views, choosing each view's left/right labels per frame.
-
-    Args:
-        pixels: (V, T, K, 2) undistorted pixel keypoints per view, in the detector's labels.
-        weights: (V, T, K) confidences (0 = unseen).
-        cameras: the V calibrated cameras (world to camera, pinhole ``K``).
-        mirror: (K,) the layout's left/right mirror permutation.
-        global_labels: ``"majority"`` (per frame, the reading in which fewer views are swapped;
-            ties go to view 0) or ``"first"`` (view 0's labels are right).
-        robust_scale_px: Geman-McClure scale of the error that ranks label combinations.
-        refine_iterations: see :func:`triangulate_dlt`.
-
-    Returns:
-        a :class:`Triangulation`.
-    """
-    pixels = np.asarray(pixels, dtype=np.float64)
-    weights = np.asarray(weights, dtype=np.float64)
+    global_labels: str,
+) -> np.ndarray:
+    """``InputError`` for inputs :func:`triangulate_with_flips` cannot use; the mirror as an
+    index array."""
     _check_views(pixels, cameras)
-    n_views, n_frames, n_kp = pixels.shape[:3]
+    n_kp = pixels.shape[2]
     if weights.shape != pixels.shape[:3]:
         raise InputError(
             f"triangulation: confidences of shape {weights.shape} for keypoints of shape "
@@ -239,7 +222,21 @@ def triangulate_with_flips(
         raise InputError(
             f"triangulation: global_labels must be 'majority' or 'first', got {global_labels!r}"
         )
-    weights = np.where(np.isfinite(pixels).all(-1), np.nan_to_num(weights), 0.0)
+    return mirror
+
+
+def _best_relative_labels(
+    pixels: np.ndarray,
+    weights: np.ndarray,
+    cameras: Sequence[Camera],
+    mirror: np.ndarray,
+    robust_scale_px: float,
+    refine_iterations: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame, the combination of views swapped relative to view 0 whose triangulation has
+    the least robust reprojection cost: ``(relative (T, V) bool, points (T, K, 3), errors
+    (T, V, K) px, weights used (T, V, K))``, in view 0's labels."""
+    n_views, n_frames = pixels.shape[:2]
     focal = np.array([c.focal_px for c in cameras])
     extr = _extrinsics(cameras)
     normalised = _normalise(pixels, cameras)
@@ -271,6 +268,41 @@ def triangulate_with_flips(
     points = np.stack([results[ci][0][t] for t, ci in zip(frames, best, strict=True)])
     errors = np.stack([results[ci][1][:, t] for t, ci in zip(frames, best, strict=True)])
     used_w = np.stack([results[ci][2][:, t] for t, ci in zip(frames, best, strict=True)])
+    return relative, points, errors, used_w
+
+
+def triangulate_with_flips(
+    pixels: np.ndarray,
+    weights: np.ndarray,
+    cameras: Sequence[Camera],
+    mirror: Sequence[int],
+    global_labels: str = "majority",
+    robust_scale_px: float = DEFAULT_ROBUST_SCALE_PX,
+    refine_iterations: int = 2,
+) -> Triangulation:
+    """Triangulate a person seen in V views, choosing each view's left/right labels per frame.
+
+    Args:
+        pixels: (V, T, K, 2) undistorted pixel keypoints per view, in the detector's labels.
+        weights: (V, T, K) confidences (0 = unseen).
+        cameras: the V calibrated cameras (world to camera, pinhole ``K``).
+        mirror: (K,) the layout's left/right mirror permutation.
+        global_labels: ``"majority"`` (per frame, the reading in which fewer views are swapped;
+            ties go to view 0) or ``"first"`` (view 0's labels are right).
+        robust_scale_px: Geman-McClure scale of the error that ranks label combinations.
+        refine_iterations: see :func:`triangulate_dlt`.
+
+    Returns:
+        a :class:`Triangulation`.
+    """
+    pixels = np.asarray(pixels, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    mirror = _check_flip_inputs(pixels, weights, cameras, mirror, global_labels)
+    n_views, n_frames = pixels.shape[:2]
+    weights = np.where(np.isfinite(pixels).all(-1), np.nan_to_num(weights), 0.0)
+    relative, points, errors, used_w = _best_relative_labels(
+        pixels, weights, cameras, mirror, robust_scale_px, refine_iterations
+    )
 
     if global_labels == "majority":
         # The other reading swaps every view: take it where it swaps fewer views.
