@@ -5,14 +5,8 @@ import pytest
 
 from physmotion.body import skeleton
 from physmotion.errors import InputError
-from physmotion.keypoints.layouts import (
-    DERIVED_CONFIDENCE,
-    LAYOUTS,
-    get_layout,
-    guess_layout,
-    match_keypoint_names,
-    to_canonical,
-)
+from physmotion.keypoints.layout_names import guess_layout, match_keypoint_names
+from physmotion.keypoints.layouts import DERIVED_CONFIDENCE, LAYOUTS, get_layout, to_canonical
 
 J = skeleton.JOINT_NAMES.index
 
@@ -157,7 +151,7 @@ def test_match_keypoint_names_snake_case_mixed_case_and_first_duplicate():
 
 
 def test_keypoint_keys_are_unique_within_each_layout():
-    from physmotion.keypoints.layouts import _keypoint_keys
+    from physmotion.keypoints.layout_names import _keypoint_keys
 
     for name, layout in LAYOUTS.items():
         seen: dict[str, str] = {}

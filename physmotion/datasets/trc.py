@@ -18,7 +18,7 @@ Documented fallbacks:
   ``max_gap_s``).
 * **Joints the layout lacks** (COCO-17 has no feet or hands, HALPE-26 no hands): only leaf
   joints (head, feet, hands) may be missing. Each is placed with zero rotation relative to its
-  parent bone (``layouts.place_missing_joints``, shared with the precomputed backend): the
+  parent bone (``missing_joints.place_missing_joints``, shared with the precomputed backend): the
   template bone, scaled by the body's size, turned as the parent bone is turned from its rest
   direction in the torso's frame. A missing non-leaf joint is an InputError.
 """
@@ -38,15 +38,9 @@ from physmotion.body import skeleton
 from physmotion.datasets.retarget import RetargetResult, axis_conversion, retarget_positions
 from physmotion.errors import InputError
 from physmotion.io.trc import Trc, read_trc, unit_to_m
-from physmotion.keypoints.layouts import (
-    KeypointLayout,
-    detection_scale,
-    get_layout,
-    guess_layout,
-    match_keypoint_names,
-    place_missing_joints,
-    to_canonical,
-)
+from physmotion.keypoints.layout_names import guess_layout, match_keypoint_names
+from physmotion.keypoints.layouts import KeypointLayout, get_layout, to_canonical
+from physmotion.keypoints.missing_joints import detection_scale, place_missing_joints
 
 DEFAULT_MAX_GAP_S = 0.1
 """Longest marker gap (s) that is filled by interpolation."""

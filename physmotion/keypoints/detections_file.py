@@ -22,12 +22,8 @@ import numpy as np
 from physmotion.body import skeleton
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact
-from physmotion.keypoints.layouts import (
-    KeypointLayout,
-    get_layout,
-    guess_layout,
-    match_keypoint_names,
-)
+from physmotion.keypoints.layout_names import guess_layout, match_keypoint_names
+from physmotion.keypoints.layouts import KeypointLayout, get_layout
 
 _LOG = logging.getLogger(__name__)
 

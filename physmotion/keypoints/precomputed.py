@@ -7,8 +7,8 @@ Users who run their own 2D/3D pose network hand the workflow one detections file
 1. read the file (:func:`physmotion.keypoints.detections_file.read_detections`: HDF5, NPZ or
    JSON lines, one schema) and find its keypoint layout (a registered ``layout`` name, or
    ``keypoint_names`` matched by
-   :func:`physmotion.keypoints.layouts.match_keypoint_names` /
-   :func:`~physmotion.keypoints.layouts.guess_layout`);
+   :func:`physmotion.keypoints.layout_names.match_keypoint_names` /
+   :func:`~physmotion.keypoints.layout_names.guess_layout`);
 2. check its clock against the sequence (:func:`check_span`): the ground truth's source
    duration (ingest artifact) or the video's; a mismatch beyond one frame is an error naming
    the file and the fix;
@@ -44,7 +44,7 @@ from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.io.video import probe_video
 from physmotion.keypoints.detections_file import PrecomputedKeypoints, read_detections
-from physmotion.keypoints.layouts import detection_scale, place_missing_joints
+from physmotion.keypoints.missing_joints import detection_scale, place_missing_joints
 from physmotion.keypoints.video import canonical_on_grid
 
 _LOG = logging.getLogger(__name__)
