@@ -30,17 +30,19 @@ from physmotion.keypoints.detectors.person_detection import (
     choose_person,
     ssd_anchor_centres,
 )
-from physmotion.keypoints.detectors.tflite_to_onnx import (
-    BLAZEPOSE_MODELS,
+from physmotion.keypoints.detectors.tflite import (
     DimensionMetadata,
     SparsityParameters,
     TfliteModel,
     TfliteOperator,
     TfliteTensor,
+    densify,
+)
+from physmotion.keypoints.detectors.tflite_to_onnx import (
+    BLAZEPOSE_MODELS,
     _Converter,
     bundled_tflite,
     convert_blazepose,
-    densify,
     op_counts,
 )
 
