@@ -40,6 +40,7 @@ import numpy as np
 
 from physmotion.body import skeleton
 from physmotion.cameras.camera import Camera, camera_artifact_datasets
+from physmotion.cameras.ground_plane import estimate_camera_pose
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.io.video import probe_video
@@ -207,8 +208,6 @@ def precomputed_keypoints(
                 f"{det.path}: a 2D-only file needs the camera's R and t: the floor cannot be "
                 "estimated without 3D keypoints (add camera R, t or keypoints3d)"
             )
-        from physmotion.cameras.ground_plane import estimate_camera_pose
-
         metric = k3 / detection_scale(k3)  # the floor estimate works in metres
         camera, ground = estimate_camera_pose(k2, metric, conf, det.K, size, fps=fps)
         source = "estimated"

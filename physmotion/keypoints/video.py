@@ -36,8 +36,9 @@ from tqdm import tqdm
 
 from physmotion.cameras.calibration import calibrated_camera
 from physmotion.cameras.camera import Camera, camera_artifact_datasets, intrinsics
+from physmotion.cameras.ground_plane import estimate_camera_pose
 from physmotion.errors import InputError
-from physmotion.io.artifacts import write_artifact
+from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.io.video import VideoInfo, probe_video
 from physmotion.keypoints.detectors.base import VideoLandmarks, detect_video
 from physmotion.keypoints.detectors.registry import VIDEO_BACKENDS, make_detector
@@ -78,8 +79,6 @@ def _camera(dataset: Mapping[str, Any], camera_name: str, info: VideoInfo) -> Ca
         )
     shift = 0.0
     if dataset.get("ground_shift_from"):  # Human3.6M: the ground truth's ground placement
-        from physmotion.io.artifacts import Artifact
-
         shift = float(Artifact(dataset["ground_shift_from"]).attrs.get("ground_shift_m", 0.0))
     cam = calibrated_camera(calibration, camera_name, shift)
     cal_w, cal_h = cam.image_size
@@ -172,8 +171,6 @@ def video_keypoints(
     if calibrated is not None:
         camera = calibrated
     else:
-        from physmotion.cameras.ground_plane import estimate_camera_pose
-
         K = intrinsics((width, height), focal_px)
         camera, ground = estimate_camera_pose(k2, k3, c2, K, (width, height), fps=fps)
     return {

@@ -31,6 +31,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from physmotion.errors import InputError
+from physmotion.io.atomic import atomic_path
 from physmotion.keypoints.detectors.tflite import (
     TfliteModel,
     TfliteOperator,
@@ -422,8 +423,6 @@ def bundled_tflite(relative: str) -> Path:
 def convert_to_file(tflite_path: str | os.PathLike, onnx_path: str | os.PathLike) -> Path:
     """Convert, check with ``onnx.checker`` and write ``onnx_path`` atomically (a temporary
     sibling renamed into place, so a failed run leaves no partial model)."""
-    from physmotion.io.atomic import atomic_path
-
     model = convert_tflite(tflite_path)
     onnx.checker.check_model(model, full_check=True)
     with atomic_path(onnx_path, suffix=".tmp.onnx") as tmp:
