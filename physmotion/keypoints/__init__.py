@@ -1,2 +1,3 @@
-"""The keypoints stage: keypoint layouts, left/right flips, simulated, precomputed and video
-detections."""
+"""The keypoints stage: keypoint layouts (``layouts``, ``layout_names``, ``missing_joints``),
+left/right flips, simulated keypoints (``simulated`` with the ``noise`` model), precomputed
+detections (``detections_file``, ``precomputed``) and video (``video``, ``detectors/``)."""
