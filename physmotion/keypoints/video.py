@@ -3,13 +3,12 @@
 For one chunk of a ``video`` dataset (docs/video.md):
 
 1. run the detector (backend ``blazepose`` or ``onnx``,
-:mod:`physmotion.keypoints.detectors.blazepose`) on the
-   video frames that cover the chunk's time span (frame ``i`` at ``i / video_fps`` seconds);
+   :mod:`physmotion.keypoints.detectors.registry`) on the video frames that cover the chunk's
+   time span (frame ``i`` at ``i / video_fps`` seconds);
 2. find the whole-body left/right flips and repair them (:mod:`physmotion.keypoints.flips`);
 3. undistort the 2D keypoints with the calibration (the fits use an ideal pinhole camera);
 4. map the detector's layout to our 24 joints (:mod:`physmotion.keypoints.layouts`); the 3D
-keypoints
-   become pelvis-relative;
+   keypoints become pelvis-relative;
 5. interpolate linearly in time (:func:`physmotion.signal.resample.resample_linear`) onto the
    workflow's grid ``k / fps`` (a keypoint missing in either neighbouring video frame is
    missing, confidence 0);
@@ -35,19 +34,20 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from physmotion.cameras.calibration import CalibratedCamera, calibrated_camera, default_intrinsics
-from physmotion.cameras.camera import Camera, camera_artifact_datasets
+from physmotion.cameras.calibration import calibrated_camera
+from physmotion.cameras.camera import Camera, camera_artifact_datasets, intrinsics
+from physmotion.cameras.ground_plane import estimate_camera_pose
 from physmotion.errors import InputError
-from physmotion.io.artifacts import write_artifact
+from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.io.video import VideoInfo, probe_video
-from physmotion.keypoints.detectors.blazepose import VideoDetections, detect_video, make_detector
+from physmotion.keypoints.detectors.base import VideoLandmarks, detect_video
+from physmotion.keypoints.detectors.registry import VIDEO_BACKENDS, make_detector
 from physmotion.keypoints.flips import detect_flips, repair_flips
 from physmotion.keypoints.layouts import KeypointLayout, get_layout, to_canonical
 from physmotion.signal.resample import resample_linear, resampled_frame_count
 
 _LOG = logging.getLogger(__name__)
 
-VIDEO_BACKENDS: tuple[str, ...] = ("blazepose", "onnx")
 #: A calibration's image size may exceed the video's by this much (codec block padding).
 CODEC_PADDING_PX = 16
 
@@ -65,9 +65,7 @@ def video_span(info: VideoInfo, fps: float, start: int, stop: int) -> tuple[int,
     return first, max(last, first + 1)
 
 
-def _camera(
-    dataset: Mapping[str, Any], camera_name: str, info: VideoInfo
-) -> CalibratedCamera | None:
+def _camera(dataset: Mapping[str, Any], camera_name: str, info: VideoInfo) -> Camera | None:
     """The calibrated camera of a sequence, or None where the dataset has no calibration
     (``dataset["ground_shift_from"]``: an ingest artifact whose ``ground_shift_m`` lifts the
     calibration's world into the ground truth's frame, Human3.6M)."""
@@ -81,11 +79,9 @@ def _camera(
         )
     shift = 0.0
     if dataset.get("ground_shift_from"):  # Human3.6M: the ground truth's ground placement
-        from physmotion.io.artifacts import Artifact
-
         shift = float(Artifact(dataset["ground_shift_from"]).attrs.get("ground_shift_m", 0.0))
     cam = calibrated_camera(calibration, camera_name, shift)
-    cal_w, cal_h = cam.camera.image_size
+    cal_w, cal_h = cam.image_size
     if (cal_w, cal_h) == (info.width, info.height):
         return cam
     if abs(cal_w - info.width) <= CODEC_PADDING_PX and abs(cal_h - info.height) <= CODEC_PADDING_PX:
@@ -95,13 +91,11 @@ def _camera(
             "%s: video %dx%d, camera '%s' calibrated at %dx%d: taken as codec padding",
             info.path, info.width, info.height, camera_name, cal_w, cal_h,
         )  # fmt: skip
-        return dataclasses.replace(
-            cam, camera=dataclasses.replace(cam.camera, image_size=(info.width, info.height))
-        )
+        return dataclasses.replace(cam, image_size=(info.width, info.height))
     raise InputError(
         f"{info.path}: the video is {info.width}x{info.height} px but camera '{camera_name}' "
-        f"of {calibration} is calibrated for {cam.camera.image_size[0]}x"
-        f"{cam.camera.image_size[1]}: wrong camera name or calibration file"
+        f"of {calibration} is calibrated for {cam.image_size[0]}x"
+        f"{cam.image_size[1]}: wrong camera name or calibration file"
     )
 
 
@@ -144,11 +138,11 @@ def canonical_on_grid(
 
 
 def video_keypoints(
-    detections: VideoDetections,
+    detections: VideoLandmarks,
     fps: float,
     start: int,
     stop: int,
-    calibrated: CalibratedCamera | None,
+    calibrated: Camera | None,
     focal_px: float | None = None,
     repair: bool = True,
 ) -> dict[str, Any]:
@@ -175,11 +169,9 @@ def video_keypoints(
     ground = None
     width, height = detections.image_size
     if calibrated is not None:
-        camera = calibrated.camera
+        camera = calibrated
     else:
-        from physmotion.cameras.ground_plane import estimate_camera_pose
-
-        K = default_intrinsics(width, height, focal_px)
+        K = intrinsics((width, height), focal_px)
         camera, ground = estimate_camera_pose(k2, k3, c2, K, (width, height), fps=fps)
     return {
         "keypoints2d": k2,
@@ -188,6 +180,29 @@ def video_keypoints(
         "camera": camera,
         "flipped": flipped,
         "ground": ground,
+    }
+
+
+def _artifact_datasets(
+    out: Mapping[str, Any], dets: VideoLandmarks
+) -> dict[str, tuple[np.ndarray, str]]:
+    """The datasets of the video ``keypoints.h5``, with units: :func:`video_keypoints`'s
+    output, the camera with its lens, and the raw detections under ``video/*``."""
+    camera: Camera = out["camera"]
+    distortion = camera.distortion  # no distortion where the floor gave the camera
+    # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
+    distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
+    return {
+        "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
+        "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
+        "confidence": (out["confidence"], "1"),
+        **camera_artifact_datasets(camera),
+        "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
+        "video/frames": (dets.frames, "video frame index"),
+        "video/image": (dets.image, "px (distorted, detector labels)"),
+        "video/world": (dets.world, "m (detector's 3D, camera-aligned axes)"),
+        "video/confidence": (dets.confidence, "1"),
+        "video/flipped": (out["flipped"], "bool"),
     }
 
 
@@ -223,7 +238,6 @@ def make_video_keypoints_artifact(
         detector.close()
     repair = bool((keypoints_config.get("video") or {}).get("repair_flips", True))
     out = video_keypoints(dets, fps, start, stop, calibrated, dataset.get("focal_px"), repair)
-    camera: Camera = out["camera"]
     found = float((dets.confidence.max(axis=1) > 0).mean())
     log.info(
         "keypoints: %s, frames %d..%d of %d at %.3g fps -> %d frames at %g fps; person found in "
@@ -232,21 +246,6 @@ def make_video_keypoints_artifact(
         int(out["flipped"].sum()) if repair else 0,
         "calibrated" if calibrated is not None else "estimated from the floor",
     )  # fmt: skip
-    distortion = calibrated.distortion if calibrated is not None else np.zeros(4)
-    # Human3.6M's cameras: the 5-coefficient OpenCV approximation of their model
-    distortion_units = "OpenCV k1 k2 p1 p2" + (" k3" if len(distortion) == 5 else "")
-    datasets = {
-        "keypoints2d": (out["keypoints2d"], "px (undistorted)"),
-        "keypoints3d": (out["keypoints3d"], "m (camera frame, root-relative, up to scale)"),
-        "confidence": (out["confidence"], "1"),
-        **camera_artifact_datasets(camera),
-        "camera/distortion": (np.asarray(distortion, dtype=np.float64), distortion_units),
-        "video/frames": (dets.frames, "video frame index"),
-        "video/image": (dets.image, "px (distorted, detector labels)"),
-        "video/world": (dets.world, "m (detector's 3D, camera-aligned axes)"),
-        "video/confidence": (dets.confidence, "1"),
-        "video/flipped": (out["flipped"], "bool"),
-    }
     config = {
         "backend": backend,
         "layout": dets.layout,
@@ -261,7 +260,7 @@ def make_video_keypoints_artifact(
         out_path,
         stage="keypoints",
         fps=fps,
-        datasets=datasets,
+        datasets=_artifact_datasets(out, dets),
         config=config,
         inputs=[os.fspath(video_path)],
         attrs={
