@@ -10,9 +10,10 @@ them); ``snakemake.output``: ``tsv``, ``png``. ``snakemake.params.options``: ``a
 import logging
 from typing import Any
 
-from physmotion.evaluation.force_plates import compare_chunk, grf_figure
+from physmotion.evaluation.force_plates import compare_chunk
 from physmotion.io.atomic import atomic_text
-from physmotion.report.plots import save_figure
+from physmotion.report.force_plates_plot import grf_figure
+from physmotion.report.style import save_figure
 from physmotion.workflow.stage import run_stage
 
 

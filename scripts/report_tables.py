@@ -5,7 +5,7 @@ from pathlib import Path
 from typing import Any
 
 from physmotion.io.atomic import atomic_text
-from physmotion.report.plots import markdown_tables_html
+from physmotion.io.tables import markdown_tables_html
 from physmotion.workflow.stage import run_stage
 
 

@@ -9,7 +9,7 @@ futures are those synthesis_evaluate scores (the same noise: all val windows are
 import logging
 from typing import Any
 
-from physmotion.report.plots import STAGE_LABELS
+from physmotion.report.style import STAGE_LABELS
 from physmotion.synthesis.plots import pick_windows, plot_sampled_futures, window_title
 from physmotion.synthesis.train import load_models, sample_dlow
 from physmotion.synthesis.windows import read_dataset

@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 
 from physmotion.io.atomic import atomic_text
-from physmotion.report.plots import markdown_tables_html
+from physmotion.io.tables import markdown_tables_html
 from physmotion.synthesis.metrics import zero_velocity_metrics
 from physmotion.synthesis.tables import BASELINE, synthesis_table
 from physmotion.synthesis.windows import read_dataset

@@ -12,7 +12,7 @@ from typing import Any
 import pandas as pd
 
 from physmotion.evaluation import plausibility as pl
-from physmotion.evaluation.estimation import markdown_table
+from physmotion.evaluation.feet import lowest_point_heights
 from physmotion.evaluation.video_reference import (
     evaluate_against_reference,
     flip_detection_scores,
@@ -20,7 +20,7 @@ from physmotion.evaluation.video_reference import (
 )
 from physmotion.io.artifacts import Artifact
 from physmotion.io.atomic import atomic_text
-from physmotion.report.plots import lowest_point_heights
+from physmotion.io.tables import markdown_table
 from physmotion.workflow.stage import run_stage
 
 MOTION = ("root_pos", "root_quat", "local_quat", "bone_lengths")

@@ -20,7 +20,8 @@ from conftest import REPO
 from physmotion.body import contacts, kinematics, skeleton
 from physmotion.evaluation import force_plates as grf
 from physmotion.io.artifacts import motion_datasets, write_artifact
-from physmotion.report.plots import save_figure
+from physmotion.report.force_plates_plot import grf_figure
+from physmotion.report.style import save_figure
 
 FPS = 50.0
 G = grf.GRAVITY
@@ -332,7 +333,7 @@ def test_compare_chunk_on_a_standing_person(tmp_path):
     assert np.isnan(rows.loc["measured", "grf_rmse_feet_bw"])
     assert rows.loc["baseline_gt", "split"] == "val"
 
-    fig = grf.grf_figure(chunk)
+    fig = grf_figure(chunk)
     png = save_figure(fig, tmp_path / "plots" / "grf.png")
     assert png.exists() and png.stat().st_size > 10_000
     shaded = [p for p in fig.axes[0].patches if p.get_gid() == "invalid"]

@@ -1,5 +1,5 @@
 """Per-chunk plots (physmotion.report.plots): figure contents on synthetic arrays, the PNG writer on
-synthetic artifacts, the report's HTML tables, and the rule's plot names."""
+synthetic artifacts, and the rule's plot names."""
 
 from __future__ import annotations
 
@@ -12,10 +12,11 @@ from conftest import REPO
 from matplotlib.figure import Figure
 
 from physmotion.body import kinematics, skeleton
+from physmotion.evaluation import feet
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import e_smooth_mm
 from physmotion.io.artifacts import ArtifactError, motion_datasets, write_artifact
-from physmotion.report import plots
+from physmotion.report import plots, style
 
 FPS = 50.0
 UNITS = re.compile(r"[(\[].+[)\]]")
@@ -48,28 +49,28 @@ def _assert_spans(ax, runs, frames) -> None:
 
 def test_label_runs_and_extents():
     mask = np.array([1, 1, 0, 0, 1, 0, 1, 1, 1], dtype=bool)
-    assert plots.label_runs(mask) == [(0, 2), (4, 5), (6, 9)]
-    assert plots.label_runs(np.zeros(4, bool)) == []
-    assert plots.label_runs(np.ones(3, bool)) == [(0, 3)]
-    assert plots.run_extent_s(0, 2, 9, FPS) == (0.0, 1.5 / FPS)
-    assert plots.run_extent_s(6, 9, 9, FPS) == (5.5 / FPS, 8 / FPS)
+    assert style.label_runs(mask) == [(0, 2), (4, 5), (6, 9)]
+    assert style.label_runs(np.zeros(4, bool)) == []
+    assert style.label_runs(np.ones(3, bool)) == [(0, 3)]
+    assert style.run_extent_s(0, 2, 9, FPS) == (0.0, 1.5 / FPS)
+    assert style.run_extent_s(6, 9, 9, FPS) == (5.5 / FPS, 8 / FPS)
 
 
 def test_foot_reductions():
     lab = np.zeros((3, 8), bool)
     lab[0, 2] = True  # one left point
     lab[1, 7] = True  # one right point
-    assert plots.foot_contact(lab).tolist() == [[True, False], [False, True], [False, False]]
+    assert feet.foot_contact(lab).tolist() == [[True, False], [False, True], [False, False]]
     forces = np.zeros((2, 8, 3))
     forces[:, :4, 2] = 10.0
     forces[:, 4:, 2] = [1.0, 2.0, 3.0, 4.0]
     forces[:, :, 0] = 99.0  # tangential components do not count
-    assert plots.foot_vertical_forces(forces).tolist() == [[40.0, 10.0], [40.0, 10.0]]
+    assert feet.foot_vertical_forces(forces).tolist() == [[40.0, 10.0], [40.0, 10.0]]
     points = np.zeros((1, 8, 3))
     points[0, :, 2] = [0.3, 0.1, 0.2, 0.4, -0.02, 0.0, 0.5, 0.5]
-    assert plots.lowest_point_heights(points).tolist() == [[0.1, -0.02]]
+    assert feet.lowest_point_heights(points).tolist() == [[0.1, -0.02]]
     with pytest.raises(ValueError, match="expected"):
-        plots.foot_vertical_forces(np.zeros((2, 4, 3)))
+        feet.foot_vertical_forces(np.zeros((2, 4, 3)))
 
 
 def test_per_joint_e_smooth():
@@ -272,23 +273,7 @@ def test_missing_dataset_names_file_and_dataset(tmp_path):
         plots.chunk_plots(paths[0], tmp_path / "nowhere.h5", *paths[2:], out)
 
 
-# --- report ------------------------------------------------------------------------------------
-
-
-def test_markdown_tables_html():
-    md = (
-        "# Estimation metrics: dataset `toy`, 50 fps\n\nErrors in mm <lower is better>.\n\n"
-        "## split `val`, action `all`\n\n| stage | frames | mpjpe_mm |\n|---|---|---|\n"
-        "| kinfit | 40 | 12.5 |\n| physfit | 40 | n/a |\n\nContact-force checks:\n"
-    )
-    page = plots.markdown_tables_html(md, "toy")
-    assert page.startswith("<!DOCTYPE html>")
-    assert "<h1>Estimation metrics: dataset <code>toy</code>, 50 fps</h1>" in page
-    assert "<p>Errors in mm &lt;lower is better&gt;.</p>" in page
-    assert page.count("<table>") == 1 and "<th>mpjpe_mm</th>" in page
-    assert "<td>physfit</td><td>40</td><td>n/a</td>" in page
-    assert "---" not in page
-    assert page.index("</table>") < page.index("<p>Contact-force checks:</p>")
+# --- the rule ----------------------------------------------------------------------------------
 
 
 def test_rule_plot_names_match_the_library():

@@ -13,7 +13,6 @@ families of tables (docs/metrics.md).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -25,6 +24,7 @@ from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.evaluation.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
+from physmotion.io.tables import markdown_table
 from physmotion.workflow.config import evaluation_rates
 
 GT_STAGE = "gt"
@@ -404,17 +404,6 @@ def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None)
 # --- markdown ---------------------------------------------------------------------------------
 
 
-def format_value(value: Any, digits: int) -> str:
-    """A table cell: a number with ``digits`` decimals, NaN as ``n/a``, anything else as text."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return str(value)
-    if math.isnan(x):
-        return "n/a"
-    return f"{x:.{digits}f}"
-
-
 def _digits(metric: str) -> int:
     if metric == "cop_frames":
         return 0
@@ -465,24 +454,6 @@ def _subsampled(rates: Sequence[float], fps: float) -> list[str]:
             nth = {2: "2nd", 3: "3rd"}.get(step, f"{step}th")
             out.append(f"{r:g} fps (every {nth} frame: frames 0, {step}, {2 * step}, ...)")
     return out
-
-
-def markdown_table(rows: pd.DataFrame, cols: Sequence[str], fmt: Mapping[str, int]) -> list[str]:
-    """The lines of a Markdown pipe table of ``rows``' columns ``cols``: ``stage`` as text,
-    ``frames`` as an integer, every other cell by :func:`format_value` with ``fmt[col]``
-    decimals (default 2)."""
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    for _, r in rows.iterrows():
-        vals = []
-        for c in cols:
-            if c == "stage":
-                vals.append(str(r[c]))
-            elif c == "frames":
-                vals.append(str(int(r[c])))
-            else:
-                vals.append(format_value(r[c], fmt.get(c, 2)))
-        lines.append("| " + " | ".join(vals) + " |")
-    return lines
 
 
 def estimation_markdown(summary: pd.DataFrame, dataset: str, fps: float) -> str:

@@ -17,7 +17,8 @@ scores the physics fit's forces against them, beside a kinematic baseline:
 * ``force_metrics``: per-foot and total vertical force RMSE in body weights, peaks, and stance
   detection agreement;
 * ``compare_chunk`` reads one chunk's artifacts and returns the metric rows and the series
-  ``grf_figure`` draws; ``summarize_chunks`` / ``grf_markdown`` make the per-dataset table.
+  physmotion.report.force_plates_plot.grf_figure draws; ``summarize_chunks`` /
+  ``grf_markdown`` make the per-dataset table.
 
 Arrays are numpy float64, SI units, world frame z up. Body weights (BW): a force divided by
 ``m g``, the estimate by its own fitted mass (physfit ``body_mass_kg``), the measurement by the
@@ -34,26 +35,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from matplotlib.figure import Figure
-from matplotlib.patches import Patch
 
 from physmotion.body import contacts, skeleton
 from physmotion.evaluation import plausibility as pl
-from physmotion.evaluation.estimation import markdown_table
+from physmotion.evaluation.feet import contact_forces_and_weight, foot_vertical_forces
 from physmotion.fitting.smoothing import butter_lowpass
-from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
-from physmotion.report.plots import (
-    CONTACT_SHADE,
-    FEET,
-    STAGE_COLORS,
-    chunk_title,
-    contact_forces_and_weight,
-    foot_vertical_forces,
-    label_runs,
-    new_figure,
-    run_extent_s,
-    set_figure_title,
-)
+from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError, chunk_title
+from physmotion.io.tables import markdown_table
 
 GRAVITY = pl.GRAVITY
 
@@ -509,96 +497,6 @@ def compare_chunk(
         stance=stance,
         rows=pd.DataFrame(rows),
     )
-
-
-# --- the figure -------------------------------------------------------------------------------
-
-METHOD_STYLES: dict[str, dict[str, Any]] = {
-    MEASURED: {"color": "black", "lw": 2.2, "label": "measured (force plates)"},
-    PHYSFIT: {"color": STAGE_COLORS["physfit"], "lw": 1.6, "label": "physics fit"},
-    BASELINE_KINFIT: {
-        "color": STAGE_COLORS["kinfit"],
-        "lw": 1.3,
-        "ls": "--",
-        "label": "kinematic baseline (kinematic fit)",
-    },
-    BASELINE_GT: {
-        "color": "tab:gray",
-        "lw": 1.3,
-        "ls": ":",
-        "label": "kinematic baseline (ground-truth motion)",
-    },
-}
-ABLATION_COLOR = "tab:pink"
-"""Physics-fit ablations (any other method), dash-dotted."""
-_STRIPS = ((MEASURED, -0.26, "black"), (PHYSFIT, -0.14, STAGE_COLORS["physfit"]))
-_STRIP_HEIGHT = 0.09
-_STRIP_LABELS = {MEASURED: "measured stance (strip)", PHYSFIT: "physics-fit stance (strip)"}
-
-
-def _style(name: str) -> dict[str, Any]:
-    return METHOD_STYLES.get(name, {"color": ABLATION_COLOR, "lw": 1.2, "ls": "-.", "label": name})
-
-
-def grf_figure(chunk: ChunkGRF) -> Figure:
-    """Vertical ground reaction force over time in body weights: left foot, right foot and
-    both together; measured, physics fit (and ablations), the kinematic baselines. Frames not
-    scored (``valid`` False) are shaded; under each foot's curves two strips mark the measured
-    stance (force above the threshold) and the physics fit's stance (``physics_stance``)."""
-    t = np.arange(chunk.valid.shape[0]) / chunk.fps
-    frames = len(t)
-    series = {MEASURED: chunk.measured_bw, **chunk.estimates}
-    fig = new_figure(13, 9.5)
-    axes = fig.subplots(3, 1, sharex=True)
-    top = 1.2
-    for est in series.values():
-        with np.errstate(invalid="ignore"):
-            top = max(top, 1.08 * float(np.nanmax(est.sum(axis=1), initial=0.0)))
-    for i, ax in enumerate(axes):
-        label: str | None = "not scored (off the plates)"
-        for start, stop in label_runs(~chunk.valid):
-            lo, hi = run_extent_s(start, stop, frames, chunk.fps)
-            ax.axvspan(lo, hi, label=label, gid="invalid", **CONTACT_SHADE)
-            label = None
-        for name, est in series.items():
-            y = est[:, i] if i < 2 else est.sum(axis=1)
-            ax.plot(t, y, **_style(name))
-        ax.axhline(1.0, color="black", lw=0.8, ls="--", alpha=0.6)
-        if i < 2:
-            for name, y0, color in _STRIPS:
-                mask = chunk.measured_stance[:, i] if name == MEASURED else chunk.stance[name][:, i]
-                spans = [
-                    run_extent_s(a, b, frames, chunk.fps) for a, b in label_runs(np.asarray(mask))
-                ]
-                ax.broken_barh(
-                    [(lo, hi - lo) for lo, hi in spans],
-                    (y0, _STRIP_HEIGHT),
-                    color=color,
-                    gid=f"stance_{name}",
-                )
-            ax.set_title(f"{FEET[i]} foot", loc="left")
-            ax.set_ylim(-0.3, top)
-        else:
-            ax.set_title("both feet (total)", loc="left")
-            ax.set_ylim(-0.05, top)
-        ax.set_ylabel("vertical force (BW)")
-        ax.grid(alpha=0.3)
-        ax.set_xlim(t[0], t[-1] if frames > 1 else t[0] + 1.0 / chunk.fps)
-    handles, labels = axes[0].get_legend_handles_labels()
-    for name, _, color in _STRIPS:
-        handles.append(Patch(color=color))
-        labels.append(_STRIP_LABELS[name])
-    axes[0].legend(
-        handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9
-    )
-    axes[-1].set_xlabel("time (s)")
-    set_figure_title(
-        fig,
-        chunk.title,
-        f"vertical ground reaction force (body weights; measured: plate mass "
-        f"{chunk.plate_mass_kg:.1f} kg)",
-    )
-    return fig
 
 
 # --- per-dataset table ------------------------------------------------------------------------

@@ -158,6 +158,14 @@ def sequence_attrs(art: Artifact, metadata: Mapping[str, Any] | None = None) -> 
     return attrs
 
 
+def chunk_title(art: Artifact) -> str:
+    """``dataset/subject/sequence/chunk (action, split)`` from an artifact's metadata (the title
+    of a chunk's figures and renders)."""
+    a = art.attrs
+    path = "/".join(str(a.get(k, "?")) for k in ("dataset", "subject", "sequence", "chunk"))
+    return f"{path} ({a.get('action', '?')}, {a.get('split', '?')})"
+
+
 def camera_datasets(art: Artifact) -> dict[str, tuple[np.ndarray, str]]:
     """``camera/*`` datasets of ``art`` with their units, to copy into a downstream artifact."""
     out = {}

@@ -1,4 +1,4 @@
-"""Per-chunk diagnostic plots (PNG) of the fits, and the report's HTML tables (docs/report.md).
+"""Per-chunk diagnostic plots (PNG) of the fits (docs/report.md).
 
 One function per plot, each taking arrays (SI units, world frame, z up) and returning a
 matplotlib ``Figure``; ``chunk_plots`` reads a chunk's artifacts, draws all five and writes
@@ -11,29 +11,40 @@ them atomically:
 * ``jitter_figure``: per-joint e_smooth (eq. 8-10) of smooth / kin / phys;
 * ``loss_figure``: the fits' weighted loss terms per L-BFGS iteration.
 
-Figures are ``matplotlib.figure.Figure`` objects on an Agg canvas (headless, PNG), not
-registered with pyplot: the caller's pyplot backend is left alone and nothing global stays open.
+The figures' colours, labels and canvas are physmotion.report.style's; the per-foot
+reductions of the contact arrays are physmotion.evaluation.feet's.
 """
 
 from __future__ import annotations
 
-import html
 import os
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from physmotion.body import skeleton
 from physmotion.evaluation import plausibility as pl
+from physmotion.evaluation.feet import (
+    contact_forces_and_weight,
+    foot_contact,
+    foot_vertical_forces,
+    lowest_point_heights,
+)
 from physmotion.evaluation.metrics import smoothness_errors_mm
-from physmotion.io.artifacts import Artifact, ArtifactError
-from physmotion.io.atomic import atomic_path
+from physmotion.io.artifacts import Artifact, ArtifactError, chunk_title
+from physmotion.report.style import (
+    FEET,
+    FOOT_COLORS,
+    STAGE_COLORS,
+    STAGE_LABELS,
+    new_figure,
+    save_figure,
+    set_figure_title,
+    shade_runs,
+)
 
 PLOT_NAMES: tuple[str, ...] = (
     "contact_forces",
@@ -43,72 +54,15 @@ PLOT_NAMES: tuple[str, ...] = (
     "losses",
 )
 """The PNGs ``chunk_plots`` writes (``<name>.png``), in report order."""
-FEET: tuple[str, ...] = ("left", "right")
-"""Foot 0 is contact points 0-3, foot 1 points 4-7 (physmotion.body.contacts)."""
-STAGE_LABELS: dict[str, str] = {
-    "gt": "ground truth",
-    "smooth": "init (smooth)",
-    "kinfit": "kinematic fit",
-    "physfit": "physics fit",
-}
-STAGE_COLORS: dict[str, str] = {
-    "gt": "black",
-    "smooth": "tab:orange",
-    "kinfit": "tab:blue",
-    "physfit": "tab:red",
-}
-FOOT_COLORS: tuple[str, ...] = ("tab:green", "tab:purple")
-CONTACT_SHADE = {"color": "tab:gray", "alpha": 0.25, "linewidth": 0}
 MIN_TRAJECTORY_EXTENT_M = 0.5
 """The trajectory plot shows at least this many metres in x and y (a standing person's few
 centimetres of drift would otherwise fill the frame)."""
-DPI = 110
 LOSS_RANGE = 1e-6
 """The loss plot's y axis spans down to this fraction of the smallest total."""
 _LOSS_STYLES = ("-", "-.")
 
 
-# --- helpers on arrays ------------------------------------------------------------------------
-
-
-def label_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of True in a (T,) bool array as ``(start, stop)`` frame ranges, stop exclusive."""
-    m = np.asarray(mask, dtype=bool).astype(np.int8)
-    edges = np.diff(np.concatenate([[0], m, [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return list(zip(starts.tolist(), stops.tolist(), strict=True))
-
-
-def run_extent_s(start: int, stop: int, frames: int, fps: float) -> tuple[float, float]:
-    """Time span (s) shaded for frames ``start .. stop-1``: half a frame either side of the
-    run, clipped to the plotted range 0 .. (frames - 1) / fps."""
-    lo = max(start - 0.5, 0.0) / fps
-    hi = min(stop - 0.5, frames - 1.0) / fps
-    return lo, hi
-
-
-def foot_contact(point_labels: np.ndarray) -> np.ndarray:
-    """(T, 2) bool: a foot is in contact when any of its 4 points is ((T, 8) point labels)."""
-    lab = np.asarray(point_labels, dtype=bool)
-    if lab.ndim != 2 or lab.shape[1] != pl.NUM_CONTACTS:
-        raise ValueError(f"contact labels {lab.shape}, expected (T, {pl.NUM_CONTACTS})")
-    return lab.reshape(lab.shape[0], 2, 4).any(axis=2)
-
-
-def foot_vertical_forces(forces: np.ndarray) -> np.ndarray:
-    """(T, 2) vertical force (N) per foot: the sum of f_z over its 4 contact points."""
-    f = np.asarray(forces, dtype=float)
-    if f.ndim != 3 or f.shape[1:] != (pl.NUM_CONTACTS, 3):
-        raise ValueError(f"contact forces {f.shape}, expected (T, {pl.NUM_CONTACTS}, 3)")
-    return f[..., 2].reshape(f.shape[0], 2, 4).sum(axis=2)
-
-
-def lowest_point_heights(points: np.ndarray) -> np.ndarray:
-    """(T, 2) height (m, world z) of each foot's lowest contact point ((T, 8, 3) points)."""
-    p = np.asarray(points, dtype=float)
-    if p.ndim != 3 or p.shape[1:] != (pl.NUM_CONTACTS, 3):
-        raise ValueError(f"contact points {p.shape}, expected (T, {pl.NUM_CONTACTS}, 3)")
-    return p[..., 2].reshape(p.shape[0], 2, 4).min(axis=2)
+# --- per-joint jitter -------------------------------------------------------------------------
 
 
 def per_joint_acceleration_mm(pred: np.ndarray) -> np.ndarray:
@@ -126,28 +80,6 @@ def per_joint_e_smooth(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 def _time(frames: int, fps: float) -> np.ndarray:
     return np.arange(frames) / float(fps)
-
-
-def _shade_contacts(ax: Axes, labels: np.ndarray, fps: float, label: str | None) -> None:
-    """Shade the runs of ``labels`` (T,) on ``ax``; only the first span carries the legend
-    label."""
-    frames = len(labels)
-    for start, stop in label_runs(labels):
-        lo, hi = run_extent_s(start, stop, frames, fps)
-        ax.axvspan(lo, hi, label=label, gid="contact", **CONTACT_SHADE)
-        label = None
-
-
-def new_figure(width: float, height: float) -> Figure:
-    """A ``width`` x ``height`` inch figure (constrained layout, Agg canvas, the plots' DPI)."""
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def set_figure_title(fig: Figure, title: str, what: str) -> None:
-    """The figure's title: ``title: what`` (``what`` alone without a title)."""
-    fig.suptitle(f"{title}: {what}" if title else what, fontsize=13)
 
 
 # --- (a) contact forces -----------------------------------------------------------------------
@@ -187,7 +119,7 @@ def contact_force_figure(
     fig = new_figure(13, 6.5)
     axes = fig.subplots(2, 1)
     for i, (ax, foot) in enumerate(zip(axes, FEET, strict=True)):
-        _shade_contacts(ax, feet[:, i], fps, "ground-truth contact")
+        shade_runs(ax, feet[:, i], fps, "ground-truth contact", "contact")
         ax.plot(t, fz[:, i], color=FOOT_COLORS[i], lw=1.6, label=f"{foot} foot (sum of 4 points)")
         ax.axhline(
             weight, color="black", ls="--", lw=1.0, label=f"body weight m g = {weight:.0f} N"
@@ -236,7 +168,7 @@ def foot_height_figure(
     axes = fig.subplots(2, 1)
     for i, (ax, foot) in enumerate(zip(axes, FEET, strict=True)):
         if feet is not None:
-            _shade_contacts(ax, feet[:, i], fps, "ground-truth contact")
+            shade_runs(ax, feet[:, i], fps, "ground-truth contact", "contact")
         for stage, h in heights.items():
             h = np.asarray(h, dtype=float)
             if h.shape != (frames, 2):
@@ -434,35 +366,6 @@ def _losses(art: Artifact) -> dict[str, np.ndarray]:
     return {n.split("/", 1)[1]: art.read(n) for n in art.names() if n.startswith("loss/")}
 
 
-def contact_forces_and_weight(art: Artifact, frames: int) -> tuple[np.ndarray, float, float]:
-    """A physics fit's ``contact/forces`` (checked against ``frames``), its body mass (the
-    ``body_mass_kg`` attribute, else the mass model of its bones) and gravity."""
-    forces = art.read("contact/forces")
-    if forces.shape != (frames, pl.NUM_CONTACTS, 3):
-        raise ArtifactError(
-            f"{art.path}: contact/forces {forces.shape}, expected ({frames}, {pl.NUM_CONTACTS}, 3)"
-        )
-    if "body_mass_kg" in art.attrs:
-        mass = float(art.attrs["body_mass_kg"])
-    else:
-        mass = float(pl.body_of(art.read("bone_lengths")).total_mass)
-    return forces, mass, float(art.attrs.get("gravity_mps2", pl.GRAVITY))
-
-
-def chunk_title(art: Artifact) -> str:
-    """``dataset/subject/sequence/chunk (action, split)`` from an artifact's metadata."""
-    a = art.attrs
-    path = "/".join(str(a.get(k, "?")) for k in ("dataset", "subject", "sequence", "chunk"))
-    return f"{path} ({a.get('action', '?')}, {a.get('split', '?')})"
-
-
-def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically (temporary sibling, then rename)."""
-    with atomic_path(path, suffix=".tmp.png") as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    return Path(path)
-
-
 def chunk_figures(
     ingest: str | os.PathLike | None,
     smooth: str | os.PathLike,
@@ -555,58 +458,3 @@ def chunk_plots(
         for fig in figures.values():
             fig.clear()
     return written
-
-
-# --- report tables ----------------------------------------------------------------------------
-
-
-def _inline(text: str) -> str:
-    """Escape ``text`` and turn Markdown `code` spans into <code>."""
-    return re.sub(r"`([^`]*)`", r"<code>\1</code>", html.escape(text, quote=False))
-
-
-def markdown_tables_html(markdown: str, title: str = "") -> str:
-    """A standalone HTML page of the tables Markdown (``evaluation.markdown_tables``: ``#``
-    headings, paragraphs, pipe tables), for the Snakemake report, which shows HTML inline
-    but offers Markdown and TSV only as downloads."""
-    out = [
-        "<!DOCTYPE html>",
-        '<html><head><meta charset="utf-8">',
-        f"<title>{html.escape(title or 'tables')}</title>",
-        "<style>body{font-family:sans-serif;font-size:14px;margin:1em}"
-        "table{border-collapse:collapse;margin:0.5em 0 1em}"
-        "th,td{border:1px solid #bbb;padding:2px 8px;text-align:right}"
-        "th:first-child,td:first-child{text-align:left}th{background:#eee}"
-        "p{max-width:60em}</style></head><body>",
-    ]
-    rows: list[list[str]] = []
-
-    def flush() -> None:
-        if not rows:
-            return
-        out.append("<table>")
-        out.append("<tr>" + "".join(f"<th>{_inline(c)}</th>" for c in rows[0]) + "</tr>")
-        for r in rows[1:]:
-            out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
-        out.append("</table>")
-        rows.clear()
-
-    for line in markdown.splitlines():
-        s = line.strip()
-        if s.startswith("|"):
-            cells = [c.strip() for c in s.strip("|").split("|")]
-            if not all(re.fullmatch(r":?-+:?", c) for c in cells):
-                rows.append(cells)
-            continue
-        flush()
-        if not s:
-            continue
-        m = re.match(r"(#{1,6})\s+(.*)", s)
-        if m:
-            level = len(m.group(1))
-            out.append(f"<h{level}>{_inline(m.group(2))}</h{level}>")
-        else:
-            out.append(f"<p>{_inline(s)}</p>")
-    flush()
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"

@@ -5,7 +5,7 @@ One video per chunk, three panels side by side:
 * **front** and **side**: orthographic views of the world (z up) from the subject's front and
   from its right, looking down ``elevation_deg`` so the ground grid (0.5 m squares) shows; the
   ground truth, the kinematic fit and the physics fit as skeletons (24 joints,
-  physmotion.body.skeleton.PARENTS) in the colours of physmotion.report.plots; the physics fit's
+  physmotion.body.skeleton.PARENTS) in the colours of physmotion.report.style; the physics fit's
   contact
   forces as arrows at its contact points (``contact/forces``, a force of one body weight m g is
   ``force_scale_m`` long) and its contact points with ``contact/c >= 0.5`` as dots. The views
@@ -46,9 +46,10 @@ from physmotion.body import skeleton
 from physmotion.cameras import camera as cam_mod
 from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.evaluation import plausibility as pl
-from physmotion.io.artifacts import Artifact, ArtifactError
+from physmotion.evaluation.feet import fit_mass_and_gravity
+from physmotion.io.artifacts import Artifact, ArtifactError, chunk_title
 from physmotion.io.atomic import atomic_path
-from physmotion.report.plots import STAGE_COLORS, STAGE_LABELS, chunk_title
+from physmotion.report.style import STAGE_COLORS, STAGE_LABELS
 
 RENDER_STAGES: tuple[str, ...] = ("gt", "kinfit", "physfit")
 """Skeletons drawn in the 3D views, back to front (the physics fit on top)."""
@@ -674,11 +675,8 @@ def chunk_scene(
     ):
         if arr.shape != shape:
             raise ArtifactError(f"{phys.path}: {name} {arr.shape}, expected {shape}")
-    if "body_mass_kg" in phys.attrs:
-        mass = float(phys.attrs["body_mass_kg"])
-    else:
-        mass = float(pl.body_of(phys.read("bone_lengths")).total_mass)
-    weight = mass * float(phys.attrs.get("gravity_mps2", pl.GRAVITY))
+    mass, gravity = fit_mass_and_gravity(phys)
+    weight = mass * gravity
     size = tuple(int(v) for v in phys.read("camera/image_size"))
     camera = cam_mod.Camera(
         K=np.asarray(phys.read("camera/K"), dtype=np.float64),

@@ -3,7 +3,7 @@
 For each window two rows of panels, one column per joint (wrists and ankles by default): the
 joint's forward (x) and up (z) offset from the pelvis in the window's canonical heading, over
 time, history (grey) and ground-truth future (black) beside each sampled future (colours).
-Time 0 is the last history frame. Matplotlib Agg, as physmotion.report.plots.
+Time 0 is the last history frame. Matplotlib Agg, in physmotion.report.style's style.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from physmotion.body import skeleton
-from physmotion.report.plots import new_figure, save_figure, set_figure_title
+from physmotion.report.style import new_figure, save_figure, set_figure_title
 from physmotion.synthesis.windows import FPS, POSE_JOINTS, SynthesisDataset
 
 PLOT_JOINTS: tuple[str, ...] = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")

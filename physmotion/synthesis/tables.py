@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from physmotion.evaluation.estimation import format_value, markdown_table
-from physmotion.report.plots import STAGE_LABELS
+from physmotion.io.tables import format_value, markdown_table
+from physmotion.report.style import STAGE_LABELS
 from physmotion.synthesis.metrics import METRIC_NAMES, MULTIMODAL_THRESHOLD
 from physmotion.synthesis.windows import FPS, FUTURE, HISTORY, SOURCE_STAGES
 
