@@ -8,6 +8,11 @@ class InputError(ValueError):
     """Bad user input (a data file, a sample sheet, a config value)."""
 
 
+class ConfigError(InputError):
+    """The workflow config does not match workflow/schemas/config.schema.yaml (or a value the
+    schema cannot check, such as an evaluation rate, does not fit)."""
+
+
 def reject_unknown_keys(given: Iterable[str], known: Iterable[str], section: str) -> None:
     """Raise InputError naming the keys of ``given`` that ``known`` lacks (config ``section``)."""
     known = list(known)

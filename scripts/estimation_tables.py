@@ -4,8 +4,8 @@ import pandas as pd
 
 from physmotion.errors import InputError
 from physmotion.evaluation.estimation import markdown_tables, missing_stage_rows, summarize
+from physmotion.evaluation.rates import evaluation_rates
 from physmotion.io.atomic import atomic_text
-from physmotion.workflow.config import evaluation_rates
 from physmotion.workflow.stage import run_stage
 
 

@@ -6,11 +6,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from physmotion.evaluation.rates import evaluation_rates
 from physmotion.synthesis.settings import paper_schedule, workflow_train_config
 from physmotion.workflow.config import (
     ConfigError,
     dataset_skeleton_options,
-    evaluation_rates,
     load_schema,
     validate_config,
 )

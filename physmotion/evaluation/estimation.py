@@ -23,9 +23,9 @@ import pandas as pd
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.evaluation.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
+from physmotion.evaluation.rates import evaluation_rates
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
 from physmotion.io.tables import markdown_table
-from physmotion.workflow.config import evaluation_rates
 
 GT_STAGE = "gt"
 """The ``stage`` of the ground truth's own plausibility row."""
@@ -187,7 +187,7 @@ def evaluate_chunk(
         stage_paths: stage name -> artifact path, in table order.
         options: the ``evaluate:`` config section (EVALUATE_DEFAULTS for missing keys;
             ``extra_fps``: the rates besides the working fps, default
-            physmotion.workflow.config.EVALUATE_EXTRA_FPS).
+            physmotion.evaluation.rates.EVALUATE_EXTRA_FPS).
         ground_z: the ground height; None: the ground truth's (``ground_offset_m`` of its
             ingest), or 0 without ground truth.
         align: the stages' world frame is not the ground truth's (detections whose camera was

@@ -2,7 +2,8 @@
 import sys
 
 from physmotion.workflow import cluster as cluster_model
-from physmotion.workflow.config import ConfigError, evaluation_rates, load_schema, validate_config
+from physmotion.workflow.config import ConfigError, load_schema, validate_config
+from physmotion.evaluation.rates import evaluation_rates
 from physmotion.workflow.dag import build_chunk_table, enabled_datasets, fitted_datasets
 from physmotion.keypoints.simulated import noise_params
 from physmotion.errors import InputError
