@@ -21,6 +21,7 @@ from physmotion.errors import InputError
 from physmotion.evaluation import plausibility as pl
 from physmotion.io.artifacts import ArtifactError, motion_datasets, write_artifact
 from physmotion.report import render
+from physmotion.report.scene import chunk_scene
 
 FPS = 50.0
 META = {"dataset": "syn", "subject": "s0", "sequence": "walk", "action": "walking",
@@ -204,7 +205,7 @@ def test_player_page_embeds_the_mp4(rendered):
 
 def test_frames_are_deterministic(tmp_path):
     inputs = _chunk(tmp_path, t=4)
-    scene = render.chunk_scene(*inputs)
+    scene = chunk_scene(*inputs)
     opts = render.RenderOptions.from_config(SMALL)
     a = render.Renderer(scene, opts)
     b = render.Renderer(scene, opts)

@@ -16,26 +16,22 @@ One video per chunk, three panels side by side:
   detections (``keypoints2d``; below ``min_confidence`` as crosses).
 
 Frames are drawn with matplotlib's Agg canvas (no pyplot state): the static parts once, the
-moving artists per frame on a copy of that background (blitting), and piped as raw RGB into the
-ffmpeg binary that the ``imageio-ffmpeg`` package ships, encoding **H.264** (libx264,
-``yuv420p``, ``+faststart``), which browsers play; OpenCV's wheels only write MPEG-4 part 2
-(``mp4v``), which they do not. Snakemake's report shows MP4 files only as downloads, so
-``player_html`` wraps the video into a small HTML page (the MP4 embedded as a data URI) that the
-report shows inline.
+moving artists per frame on a copy of that background (blitting), and encoded to H.264
+(physmotion.report.mp4); what is drawn is a ``Scene`` read from the chunk's artifacts
+(physmotion.report.scene).
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
@@ -45,10 +41,9 @@ from matplotlib.patches import Rectangle
 from physmotion.body import skeleton
 from physmotion.cameras import camera as cam_mod
 from physmotion.errors import InputError, reject_unknown_keys
-from physmotion.evaluation import plausibility as pl
-from physmotion.evaluation.feet import fit_mass_and_gravity
-from physmotion.io.artifacts import Artifact, ArtifactError, chunk_title
 from physmotion.io.atomic import atomic_path
+from physmotion.report.mp4 import encode_mp4, player_html
+from physmotion.report.scene import Scene, VideoFrames, chunk_scene
 from physmotion.report.style import STAGE_COLORS, STAGE_LABELS
 
 RENDER_STAGES: tuple[str, ...] = ("gt", "kinfit", "physfit")
@@ -223,101 +218,6 @@ def crop_window(
 # --- the scene --------------------------------------------------------------------------------
 
 
-@dataclass
-class VideoBackground:
-    """The video behind the camera panel: ``frame_of[i]`` is the video frame shown at artifact
-    frame ``i``; frames are undistorted with ``K`` and ``distortion`` so that the pinhole
-    reprojection of the fit lines up with them."""
-
-    path: str
-    frame_of: np.ndarray
-    K: np.ndarray
-    distortion: np.ndarray
-
-
-class _VideoFrames:
-    """Sequential reader of a ``VideoBackground``: undistorted, cropped to the panel's window
-    and scaled so its height is at most ``max_height`` px (the panel is smaller than that)."""
-
-    def __init__(
-        self, bg: VideoBackground, window: tuple[float, float, float, float], max_height: int
-    ):
-        import cv2
-
-        self._cv2 = cv2
-        self.bg = bg
-        self.cap = cv2.VideoCapture(bg.path)
-        if not self.cap.isOpened():
-            raise InputError(f"{bg.path}: render: cannot open the video behind the camera view")
-        self.next_index = 0
-        self.current: np.ndarray | None = None
-        u0, u1, v0, v1 = window
-        self.cols = (max(0, math.floor(u0 + 0.5)), math.ceil(u1 + 0.5))
-        self.rows = (max(0, math.floor(v0 + 0.5)), math.ceil(v1 + 0.5))
-        self.max_height = max_height
-
-    def frame(self, index: int) -> np.ndarray | None:
-        """RGB crop of video frame ``index`` (frames must be asked for in increasing order)."""
-        cv2 = self._cv2
-        while self.next_index <= index:
-            ok, bgr = self.cap.read()
-            if not ok:
-                return self.current
-            self.next_index += 1
-            if self.next_index - 1 == index:
-                img = cv2.undistort(bgr, self.bg.K, self.bg.distortion)
-                img = img[self.rows[0] : self.rows[1], self.cols[0] : self.cols[1]]
-                if img.shape[0] > self.max_height:
-                    f = self.max_height / img.shape[0]
-                    img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
-                self.current = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        return self.current
-
-    def extent(self) -> tuple[float, float, float, float]:
-        """imshow extent (left, right, bottom, top) in pixel coordinates."""
-        return (self.cols[0] - 0.5, self.cols[1] - 0.5, self.rows[1] - 0.5, self.rows[0] - 0.5)
-
-    def close(self) -> None:
-        self.cap.release()
-
-
-@dataclass
-class Scene:
-    """Everything one render draws, per artifact frame (SI units, world frame).
-
-    Attributes:
-        joints: stage -> (T, 24, 3) joints (``gt`` optional; the physics fit required).
-        points, forces, contact: the physics fit's (T, 8, 3) contact points, forces (N) and
-            (T, 8) contact variable c.
-        body_weight_N: m g of the fitted body (the force arrows' scale).
-        K, R, t, image_size: the camera of the 2D panel.
-        keypoints2d, confidence: (T, 24, 2) px detections and (T, 24) confidence.
-        fps: the artifacts' frame rate; title: the chunk's name; ground_z: the ground height.
-        video: the video behind the camera panel (video datasets), else None.
-    """
-
-    joints: dict[str, np.ndarray]
-    points: np.ndarray
-    forces: np.ndarray
-    contact: np.ndarray
-    body_weight_N: float
-    camera: cam_mod.Camera
-    keypoints2d: np.ndarray
-    confidence: np.ndarray
-    fps: float
-    title: str = ""
-    ground_z: float = 0.0
-    video: VideoBackground | None = None
-
-    @property
-    def frames(self) -> int:
-        return int(self.joints["physfit"].shape[0])
-
-    def reference(self) -> np.ndarray:
-        """(T, 24, 3) the joints the views follow and face: the ground truth if present."""
-        return self.joints.get("gt", self.joints["physfit"])
-
-
 def _legend_handles(o: RenderOptions, stages: Sequence[str] = RENDER_STAGES) -> list[Line2D]:
     h = [
         Line2D([], [], color=STAGE_COLORS[st], lw=2.2, label=STAGE_LABELS[st])
@@ -382,12 +282,14 @@ class Renderer:
         tips = cam_mod.project(self.arrow_origins + self.arrow_vectors, scene.camera)
         self.arrow_pixels = cam_mod.project(self.arrow_origins, scene.camera), tips
         self.video = (
-            _VideoFrames(scene.video, self.window, options.height_px) if scene.video else None
+            VideoFrames(scene.video, self.window, options.height_px) if scene.video else None
         )
         self._build()
 
     # figure and artists
     def _build(self) -> None:
+        """The figure, its static parts drawn once (the background) and its moving artists
+        (``self.animated``), drawn per frame by ``frame``."""
         o, s = self.opts, self.scene
         fig = Figure(figsize=(o.width_px / o.dpi, o.height_px / o.dpi), dpi=o.dpi)
         self.canvas = FigureCanvasAgg(fig)
@@ -396,88 +298,18 @@ class Renderer:
         top = 1.0 - 34.0 * pt / o.height_px
         bottom = 30.0 * pt / o.height_px
         gs = fig.add_gridspec(1, 3, left=0.01, right=0.99, top=top, bottom=bottom, wspace=0.05)
-        half = o.view_width_m / 2
         self.animated: list[Any] = []
         self.views = {}
-        n_arrows = self.arrow_origins.shape[1]
         for k, view in enumerate(("front", "side")):
-            ax = fig.add_subplot(gs[0, k])
-            ax.set_xlim(-half, half)
-            ax.set_ylim(-0.18 * o.view_width_m, 0.82 * o.view_width_m)
-            ax.set_aspect("equal", adjustable="box")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            what = "front view" if view == "front" else "side view (from the right)"
-            ax.set_title(f"{what}, ground grid {GRID_STEP_M:g} m", fontsize=9)
-            grid = LineCollection([], colors="0.8", linewidths=0.7)
-            ax.add_collection(grid)
-            skel = {}
-            for stage in RENDER_STAGES:
-                if stage not in s.joints:
-                    continue
-                lc = LineCollection(
-                    [],
-                    colors=STAGE_COLORS[stage],
-                    linewidths=2.6 if stage == "physfit" else 2.0,
-                    alpha=0.85,
-                    capstyle="round",
-                )
-                ax.add_collection(lc)
-                skel[stage] = lc
-            dots = ax.scatter([], [], s=14, color=FORCE_COLOR, zorder=4)
-            zeros = np.zeros(n_arrows)
-            arrows = ax.quiver(
-                zeros,
-                zeros,
-                zeros,
-                zeros,
-                angles="xy",
-                scale_units="xy",
-                scale=1.0,
-                color=FORCE_COLOR,
-                width=0.008 if o.force_arrows == "feet" else 0.006,
-                headwidth=3.0,
-                headlength=3.5,
-                headaxislength=3.0,
-                minlength=0.0,
-                zorder=5,
-            )
-            self.views[view] = {"grid": grid, "skel": skel, "dots": dots, "arrows": arrows}
-            self.animated += [grid, *skel.values(), dots, arrows]
-        ax = fig.add_subplot(gs[0, 2])
-        w, h = s.camera.image_size
-        u0, u1, v0, v1 = self.window
-        ax.set_xlim(u0, u1)
-        ax.set_ylim(v1, v0)
-        ax.set_aspect("equal", adjustable="box")
-        ax.tick_params(labelsize=7, length=2, pad=1)
-        ax.set_title(f"camera view (px, of {w} x {h}), physics fit reprojected", fontsize=9)
-        ax.add_patch(
-            Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="0.6", lw=1.0, ls="--", zorder=0)
-        )
-        self.cam = {}
-        if self.video is not None:
-            self.cam["video"] = ax.imshow(
-                np.zeros((2, 2, 3), dtype=np.uint8), extent=self.video.extent(), zorder=0.5
-            )
-            ax.set_xlim(u0, u1)
-            ax.set_ylim(v1, v0)
-            ax.set_title("video (undistorted), physics fit reprojected", fontsize=9)
-        phys2d = LineCollection([], colors=STAGE_COLORS["physfit"], linewidths=2.2, alpha=0.8)
-        ax.add_collection(phys2d)
-        det_lines = LineCollection([], colors=DETECTION_COLOR, linewidths=0.8)
-        ax.add_collection(det_lines)
-        det_ok = ax.scatter([], [], s=9, color="0.2", zorder=3)
-        det_low = ax.scatter([], [], s=16, marker="x", color="0.2", linewidths=0.9, zorder=3)
-        force2d = LineCollection([], colors=FORCE_COLOR, linewidths=2.0, zorder=5)
-        ax.add_collection(force2d)
-        self.cam |= {
-            "phys": phys2d,
-            "det_lines": det_lines,
-            "det_ok": det_ok,
-            "det_low": det_low,
-            "forces": force2d,
-        }
+            parts = self._build_view(fig.add_subplot(gs[0, k]), view)
+            self.views[view] = parts
+            self.animated += [
+                parts["grid"],
+                *parts["skel"].values(),
+                parts["dots"],
+                parts["arrows"],
+            ]
+        self.cam = self._build_camera_view(fig.add_subplot(gs[0, 2]))
         self.animated += list(self.cam.values())
         y_text = 1.0 - 4.0 * pt / o.height_px
         fig.text(0.01, y_text, s.title, ha="left", va="top", fontsize=10, weight="bold")
@@ -497,6 +329,91 @@ class Renderer:
             a.set_animated(True)
         self.canvas.draw()
         self.background = self.canvas.copy_from_bbox(fig.bbox)
+
+    def _build_view(self, ax: Axes, view: str) -> dict[str, Any]:
+        """One orthographic view's axes and its moving artists: the ground grid, a skeleton
+        per stage, the contact dots and the force arrows."""
+        o, s = self.opts, self.scene
+        half = o.view_width_m / 2
+        ax.set_xlim(-half, half)
+        ax.set_ylim(-0.18 * o.view_width_m, 0.82 * o.view_width_m)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        what = "front view" if view == "front" else "side view (from the right)"
+        ax.set_title(f"{what}, ground grid {GRID_STEP_M:g} m", fontsize=9)
+        grid = LineCollection([], colors="0.8", linewidths=0.7)
+        ax.add_collection(grid)
+        skel = {}
+        for stage in RENDER_STAGES:
+            if stage not in s.joints:
+                continue
+            lc = LineCollection(
+                [],
+                colors=STAGE_COLORS[stage],
+                linewidths=2.6 if stage == "physfit" else 2.0,
+                alpha=0.85,
+                capstyle="round",
+            )
+            ax.add_collection(lc)
+            skel[stage] = lc
+        dots = ax.scatter([], [], s=14, color=FORCE_COLOR, zorder=4)
+        zeros = np.zeros(self.arrow_origins.shape[1])
+        arrows = ax.quiver(
+            zeros,
+            zeros,
+            zeros,
+            zeros,
+            angles="xy",
+            scale_units="xy",
+            scale=1.0,
+            color=FORCE_COLOR,
+            width=0.008 if o.force_arrows == "feet" else 0.006,
+            headwidth=3.0,
+            headlength=3.5,
+            headaxislength=3.0,
+            minlength=0.0,
+            zorder=5,
+        )
+        return {"grid": grid, "skel": skel, "dots": dots, "arrows": arrows}
+
+    def _build_camera_view(self, ax: Axes) -> dict[str, Any]:
+        """The camera panel's axes (the image frame, the video behind it) and its moving
+        artists: the reprojected physics fit, the detections and the force arrows."""
+        s = self.scene
+        w, h = s.camera.image_size
+        u0, u1, v0, v1 = self.window
+        ax.set_xlim(u0, u1)
+        ax.set_ylim(v1, v0)
+        ax.set_aspect("equal", adjustable="box")
+        ax.tick_params(labelsize=7, length=2, pad=1)
+        ax.set_title(f"camera view (px, of {w} x {h}), physics fit reprojected", fontsize=9)
+        ax.add_patch(
+            Rectangle((-0.5, -0.5), w, h, fill=False, edgecolor="0.6", lw=1.0, ls="--", zorder=0)
+        )
+        cam = {}
+        if self.video is not None:
+            cam["video"] = ax.imshow(
+                np.zeros((2, 2, 3), dtype=np.uint8), extent=self.video.extent(), zorder=0.5
+            )
+            ax.set_xlim(u0, u1)
+            ax.set_ylim(v1, v0)
+            ax.set_title("video (undistorted), physics fit reprojected", fontsize=9)
+        phys2d = LineCollection([], colors=STAGE_COLORS["physfit"], linewidths=2.2, alpha=0.8)
+        ax.add_collection(phys2d)
+        det_lines = LineCollection([], colors=DETECTION_COLOR, linewidths=0.8)
+        ax.add_collection(det_lines)
+        det_ok = ax.scatter([], [], s=9, color="0.2", zorder=3)
+        det_low = ax.scatter([], [], s=16, marker="x", color="0.2", linewidths=0.9, zorder=3)
+        force2d = LineCollection([], colors=FORCE_COLOR, linewidths=2.0, zorder=5)
+        ax.add_collection(force2d)
+        return cam | {
+            "phys": phys2d,
+            "det_lines": det_lines,
+            "det_ok": det_ok,
+            "det_low": det_low,
+            "forces": force2d,
+        }
 
     def _update(self, i: int) -> None:
         s = self.scene
@@ -557,169 +474,7 @@ def mean_heading_from_joints(joints: np.ndarray) -> float:
     return float(cam_mod.yaw_from_forward(forward))
 
 
-# --- encoding ---------------------------------------------------------------------------------
-
-
-def ffmpeg_exe() -> str:
-    """The ffmpeg binary of the ``imageio-ffmpeg`` package (with libx264)."""
-    import imageio_ffmpeg
-
-    return imageio_ffmpeg.get_ffmpeg_exe()
-
-
-def encode_mp4(
-    frames: Iterator[np.ndarray],
-    path: str | os.PathLike,
-    fps: float,
-    size: tuple[int, int],
-    crf: int = 23,
-    threads: int = 1,
-) -> Path:
-    """Encode (H, W, 3) uint8 RGB frames to an H.264 MP4 at ``path``, atomically.
-
-    libx264, ``yuv420p`` (what browsers decode), ``+faststart`` (the index first, so playback
-    starts before the download ends); ``size`` = (width, height), both even.
-    """
-    import imageio_ffmpeg
-
-    w, h = size
-    if w % 2 or h % 2:
-        raise ValueError(f"H.264 with yuv420p needs an even frame size, got {w} x {h}")
-    with atomic_path(path, suffix=".tmp.mp4") as tmp:
-        writer = imageio_ffmpeg.write_frames(
-            str(tmp),
-            (w, h),
-            fps=float(fps),
-            codec="libx264",
-            pix_fmt_in="rgb24",
-            pix_fmt_out="yuv420p",
-            quality=None,
-            macro_block_size=2,
-            ffmpeg_log_level="error",
-            output_params=[
-                "-crf",
-                str(int(crf)),
-                "-preset",
-                "medium",
-                "-threads",
-                str(max(1, int(threads))),
-                "-movflags",
-                "+faststart",
-            ],
-        )
-        writer.send(None)  # start ffmpeg
-        try:
-            for frame in frames:
-                if frame.shape != (h, w, 3) or frame.dtype != np.uint8:
-                    raise ValueError(
-                        f"frame {frame.shape} {frame.dtype}, expected ({h}, {w}, 3) uint8"
-                    )
-                writer.send(frame)
-        finally:
-            writer.close()
-    return Path(path)
-
-
-def player_html(mp4: str | os.PathLike, title: str = "") -> str:
-    """A standalone HTML page that plays ``mp4`` (embedded as a data URI) in a ``<video>``."""
-    data = base64.b64encode(Path(mp4).read_bytes()).decode("ascii")
-    t = html.escape(title or Path(mp4).name)
-    return (
-        "<!DOCTYPE html>\n"
-        f'<html><head><meta charset="utf-8"><title>{t}</title>'
-        "<style>body{font-family:sans-serif;margin:1em}video{max-width:100%}</style></head>\n"
-        f"<body><p>{t}</p>\n"
-        '<video controls loop muted autoplay playsinline preload="auto" '
-        f'src="data:video/mp4;base64,{data}"></video>\n'
-        "</body></html>\n"
-    )
-
-
 # --- artifacts -> MP4 -------------------------------------------------------------------------
-
-
-def _read_motion(art: Artifact, frames: int) -> np.ndarray:
-    j = art.read("joints")
-    if j.shape != (frames, skeleton.NUM_JOINTS, 3):
-        raise ArtifactError(
-            f"{art.path}: joints {j.shape}, expected ({frames}, {skeleton.NUM_JOINTS}, 3)"
-        )
-    return np.asarray(j, dtype=np.float64)
-
-
-def chunk_scene(
-    ingest: str | os.PathLike | None,
-    kinfit: str | os.PathLike | None,
-    physfit: str | os.PathLike,
-    keypoints: str | os.PathLike,
-) -> Scene:
-    """Read one chunk's artifacts into a ``Scene`` (``ingest``/``kinfit`` may be None: that
-    skeleton is left out). A missing file or dataset is an ArtifactError naming both."""
-    phys = Artifact(physfit)
-    frames = int(phys.read("joints").shape[0])
-    joints = {}
-    for stage, path in (("gt", ingest), ("kinfit", kinfit)):
-        if path is not None:
-            art = Artifact(path)
-            if art.fps != phys.fps:
-                raise ArtifactError(f"{art.path}: fps {art.fps} differs from {phys.path}'s")
-            joints[stage] = _read_motion(art, frames)
-    joints["physfit"] = _read_motion(phys, frames)
-    forces = np.asarray(phys.read("contact/forces"), dtype=np.float64)
-    points = np.asarray(phys.read("contact/points"), dtype=np.float64)
-    c = np.asarray(phys.read("contact/c"), dtype=np.float64)
-    for name, arr, shape in (
-        ("contact/forces", forces, (frames, pl.NUM_CONTACTS, 3)),
-        ("contact/points", points, (frames, pl.NUM_CONTACTS, 3)),
-        ("contact/c", c, (frames, pl.NUM_CONTACTS)),
-    ):
-        if arr.shape != shape:
-            raise ArtifactError(f"{phys.path}: {name} {arr.shape}, expected {shape}")
-    mass, gravity = fit_mass_and_gravity(phys)
-    weight = mass * gravity
-    size = tuple(int(v) for v in phys.read("camera/image_size"))
-    camera = cam_mod.Camera(
-        K=np.asarray(phys.read("camera/K"), dtype=np.float64),
-        R=np.asarray(phys.read("camera/R"), dtype=np.float64),
-        t=np.asarray(phys.read("camera/t"), dtype=np.float64),
-        image_size=(size[0], size[1]),
-    )
-    kp = Artifact(keypoints)
-    k2d = np.asarray(kp.read("keypoints2d"), dtype=np.float64)
-    conf = np.asarray(kp.read("confidence"), dtype=np.float64)
-    if k2d.shape != (frames, skeleton.NUM_JOINTS, 2) or conf.shape != (frames, skeleton.NUM_JOINTS):
-        raise ArtifactError(
-            f"{kp.path}: keypoints2d {k2d.shape} / confidence {conf.shape} do not match the "
-            f"{frames} frames of {phys.path}"
-        )
-    ground_z = 0.0
-    if ingest is not None:
-        ground_z = float(Artifact(ingest).config.get("ground_offset_m", 0.0) or 0.0)
-    video = None
-    if "video_path" in kp.attrs:  # a video chunk: its frames behind the camera view
-        video_fps = float(kp.attrs["video_fps"])
-        start = int(kp.attrs.get("chunk_start", 0))
-        frame_of = np.round((start + np.arange(frames)) / float(phys.fps) * video_fps)
-        video = VideoBackground(
-            path=str(kp.attrs["video_path"]),
-            frame_of=frame_of.astype(np.int64),
-            K=camera.K,
-            distortion=np.asarray(kp.read("camera/distortion"), dtype=np.float64),
-        )
-    return Scene(
-        joints=joints,
-        points=points,
-        forces=forces,
-        contact=c,
-        body_weight_N=weight,
-        camera=camera,
-        keypoints2d=k2d,
-        confidence=conf,
-        fps=float(phys.fps),
-        title=chunk_title(phys),
-        ground_z=ground_z,
-        video=video,
-    )
 
 
 def render_scene(
