@@ -19,6 +19,7 @@ from conftest import REPO
 
 from physmotion.body import contacts, kinematics, skeleton
 from physmotion.evaluation import force_plates as grf
+from physmotion.evaluation import grf_metrics
 from physmotion.io.artifacts import motion_datasets, write_artifact
 from physmotion.report.force_plates_plot import grf_figure
 from physmotion.report.style import save_figure
@@ -237,7 +238,7 @@ def test_rmse_and_stance_agreement_by_hand():
     valid = np.array([True, True, False, True])
     detected = np.array([[1, 0], [1, 1], [0, 1], [1, 0]], dtype=bool)
     measured = np.array([[1, 0], [1, 1], [0, 0], [0, 1]], dtype=bool)
-    m = grf.force_metrics(est, meas, valid, detected, measured)
+    m = grf_metrics.force_metrics(est, meas, valid, detected, measured)
     assert m["frames"] == 3
     # left errors 0, 0.2, 0.2 -> sqrt(0.08 / 3); right 0, -0.2, -0.3 -> sqrt(0.13 / 3)
     assert m["grf_rmse_left_bw"] == pytest.approx(np.sqrt(0.08 / 3))
@@ -247,11 +248,11 @@ def test_rmse_and_stance_agreement_by_hand():
     assert m["total_rmse_bw"] == pytest.approx(np.sqrt(0.01 / 3))
     assert (m["peak_left_bw"], m["peak_right_bw"]) == (1.0, 0.5)  # frame 2 is not valid
     # foot-frames (valid): L 1/1 tp, R 0/0 tn, L 1/1 tp, R 1/1 tp, L 1/0 fp, R 0/1 fn
-    assert [m[k] for k in grf.STANCE_NAMES] == [3, 1, 1, 1]
+    assert [m[k] for k in grf_metrics.STANCE_NAMES] == [3, 1, 1, 1]
     assert m["stance_accuracy"] == pytest.approx(4 / 6)
     assert m["stance_precision"] == pytest.approx(3 / 4)
     assert m["stance_recall"] == pytest.approx(3 / 4)
-    none = grf.force_metrics(est, meas, valid, None, measured)
+    none = grf_metrics.force_metrics(est, meas, valid, None, measured)
     assert np.isnan(none["stance_accuracy"]) and np.isnan(none["stance_tp"])
 
 

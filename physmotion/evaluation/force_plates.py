@@ -14,8 +14,8 @@ scores the physics fit's forces against them, beside a kinematic baseline:
 * ``valid_frames``: the frames where the feet stand on measured plates only;
 * ``kinematic_baseline``: ``m (g + a_com_z)`` split between the feet in kinematic contact by
   their distance to the centre of mass's ground projection (in body weights: mass cancels);
-* ``force_metrics``: per-foot and total vertical force RMSE in body weights, peaks, and stance
-  detection agreement;
+* ``force_metrics`` (physmotion.evaluation.grf_metrics): per-foot and total vertical force
+  RMSE in body weights, peaks, and stance detection agreement;
 * ``compare_chunk`` reads one chunk's artifacts and returns the metric rows and the series
   physmotion.report.force_plates_plot.grf_figure draws; ``summarize_chunks`` /
   ``grf_markdown`` make the per-dataset table.
@@ -39,6 +39,12 @@ import torch
 from physmotion.body import contacts, skeleton
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.feet import contact_forces_and_weight, foot_vertical_forces
+from physmotion.evaluation.grf_metrics import (
+    METRIC_COLUMNS,
+    STANCE_NAMES,
+    force_metrics,
+    stance_scores,
+)
 from physmotion.fitting.smoothing import butter_lowpass
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError, chunk_title
 from physmotion.io.tables import markdown_table
@@ -249,88 +255,6 @@ def kinematic_baseline(
     return total[:, None] * w
 
 
-# --- metrics ----------------------------------------------------------------------------------
-
-STANCE_NAMES: tuple[str, ...] = ("stance_tp", "stance_fp", "stance_fn", "stance_tn")
-
-
-def rmse(estimate: np.ndarray, reference: np.ndarray, valid: np.ndarray) -> float:
-    """Root mean square of ``estimate - reference`` over the ``valid`` frames (axis 0; every
-    other axis pooled). NaN without a valid frame."""
-    e = np.asarray(estimate, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    r = np.asarray(reference, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    if e.size == 0:
-        return float("nan")
-    return float(np.sqrt(np.mean((e - r) ** 2)))
-
-
-def stance_counts(detected: np.ndarray, measured: np.ndarray, valid: np.ndarray) -> dict[str, int]:
-    """True/false positives/negatives of a (T, 2) stance detection against the measured stance
-    (T, 2) over the ``valid`` frames, both feet pooled (positive = stance)."""
-    v = np.asarray(valid, dtype=bool)
-    d = np.asarray(detected, dtype=bool)[v]
-    m = np.asarray(measured, dtype=bool)[v]
-    return {
-        "stance_tp": int((d & m).sum()),
-        "stance_fp": int((d & ~m).sum()),
-        "stance_fn": int((~d & m).sum()),
-        "stance_tn": int((~d & ~m).sum()),
-    }
-
-
-def stance_scores(tp: float, fp: float, fn: float, tn: float) -> dict[str, float]:
-    """Accuracy, precision and recall of stance detection from its counts (NaN where the
-    denominator is 0)."""
-
-    def ratio(a: float, b: float) -> float:
-        return float(a) / float(b) if b > 0 else float("nan")
-
-    return {
-        "stance_accuracy": ratio(tp + tn, tp + fp + fn + tn),
-        "stance_precision": ratio(tp, tp + fp),
-        "stance_recall": ratio(tp, tp + fn),
-    }
-
-
-def _peak(x: np.ndarray, valid: np.ndarray) -> float:
-    v = np.asarray(x, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    return float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
-
-
-def force_metrics(
-    estimate_bw: np.ndarray,
-    measured_bw: np.ndarray,
-    valid: np.ndarray,
-    detected_stance: np.ndarray | None,
-    measured_stance: np.ndarray,
-) -> dict[str, float]:
-    """The metrics of one method over the ``valid`` frames: vertical GRF RMSE (BW) of the left
-    foot, the right foot, both feet pooled (``grf_rmse_feet_bw`` = sqrt of the mean of the two
-    squares) and the total; the method's peak per foot (BW); stance counts and scores of
-    ``detected_stance`` against ``measured_stance`` (both (T, 2) bool; None: NaN)."""
-    est = np.asarray(estimate_bw, dtype=np.float64)
-    ref = np.asarray(measured_bw, dtype=np.float64)
-    v = np.asarray(valid, dtype=bool)
-    out = {
-        "frames": int(v.sum()),
-        "grf_rmse_left_bw": rmse(est[:, 0], ref[:, 0], v),
-        "grf_rmse_right_bw": rmse(est[:, 1], ref[:, 1], v),
-        "grf_rmse_feet_bw": rmse(est, ref, v),
-        "total_rmse_bw": rmse(est.sum(axis=1), ref.sum(axis=1), v),
-        "peak_left_bw": _peak(est[:, 0], v),
-        "peak_right_bw": _peak(est[:, 1], v),
-    }
-    if detected_stance is None:
-        counts = dict.fromkeys(STANCE_NAMES, float("nan"))
-        out.update(counts)
-        out.update(stance_scores(0, 0, 0, 0))
-    else:
-        counts = stance_counts(detected_stance, measured_stance, v)
-        out.update(counts)
-        out.update(stance_scores(*(counts[k] for k in STANCE_NAMES)))
-    return out
-
-
 # --- one chunk --------------------------------------------------------------------------------
 
 GRF_DEFAULTS: dict[str, float] = {
@@ -347,18 +271,6 @@ lowest contact point is under ``contact_height_m`` above the ground and slower t
 MEASURED = "measured"
 BASELINE_KINFIT, BASELINE_GT = "baseline_kinfit", "baseline_gt"
 PHYSFIT = "physfit"
-METRIC_COLUMNS: tuple[str, ...] = (
-    "grf_rmse_left_bw",
-    "grf_rmse_right_bw",
-    "grf_rmse_feet_bw",
-    "total_rmse_bw",
-    "peak_left_bw",
-    "peak_right_bw",
-    "stance_accuracy",
-    "stance_precision",
-    "stance_recall",
-)
-"""The metric columns of a ``grf.tsv`` row, in table order (then the stance counts)."""
 
 
 def _options(options: Mapping[str, Any] | None) -> dict[str, float]:
@@ -433,14 +345,8 @@ def compare_chunk(
     gt = Artifact(ingest)
     fps = gt.fps
     frames = int(gt.read("joints").shape[0])
-    arts = {BASELINE_KINFIT: Artifact(kinfit), PHYSFIT: Artifact(physfit)}
-    arts.update({name: Artifact(p) for name, p in (ablations or {}).items()})
-    for art in arts.values():
-        if art.fps != fps or int(art.read("joints").shape[0]) != frames:
-            raise ArtifactError(
-                f"{art.path}: {art.read('joints').shape[0]} frames at {art.fps:g} fps do not "
-                f"match {gt.path} ({frames} frames at {fps:g} fps)"
-            )
+    paths = {BASELINE_KINFIT: kinfit, PHYSFIT: physfit, **(ablations or {})}
+    arts = _matching_artifacts(paths, gt, frames)
     force = gt.read("grf/force")
     if force.shape != (frames, 2, 3):
         raise ArtifactError(f"{gt.path}: grf/force {force.shape}, expected ({frames}, 2, 3)")
@@ -473,20 +379,7 @@ def compare_chunk(
     stance[BASELINE_GT] = gt_contact
     estimates[BASELINE_GT] = kinematic_baseline(gt_joints, gt_points, gt_contact, fps, lowpass)
 
-    meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
-    rows = []
-    for name, est in estimates.items():
-        row = {**meta, "method": name, "fps": fps, "chunk_frames": frames}
-        row.update(force_metrics(est, measured_bw, valid, stance[name], measured_stance))
-        row["mass_kg"] = masses.get(name, float("nan"))
-        row["plate_mass_kg"] = mass
-        rows.append(row)
-    row = {**meta, "method": MEASURED, "fps": fps, "chunk_frames": frames}
-    row.update(force_metrics(measured_bw, measured_bw, valid, None, measured_stance))
-    row.update({m: float("nan") for m in METRIC_COLUMNS if "rmse" in m})
-    row.update(mass_kg=mass, plate_mass_kg=mass)
-    rows.append(row)
-    return ChunkGRF(
+    chunk = ChunkGRF(
         fps=fps,
         title=chunk_title(gt),
         valid=valid,
@@ -495,8 +388,55 @@ def compare_chunk(
         plate_mass_kg=mass,
         estimates=estimates,
         stance=stance,
-        rows=pd.DataFrame(rows),
+        rows=pd.DataFrame(),
     )
+    meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
+    chunk.rows = _metric_rows(chunk, masses, meta)
+    return chunk
+
+
+def _matching_artifacts(
+    paths: Mapping[str, str | os.PathLike], gt: Artifact, frames: int
+) -> dict[str, Artifact]:
+    """name -> Artifact of ``paths``, each checked to have ``gt``'s frames and fps."""
+    arts = {name: Artifact(p) for name, p in paths.items()}
+    for art in arts.values():
+        if art.fps != gt.fps or int(art.read("joints").shape[0]) != frames:
+            raise ArtifactError(
+                f"{art.path}: {art.read('joints').shape[0]} frames at {art.fps:g} fps do not "
+                f"match {gt.path} ({frames} frames at {gt.fps:g} fps)"
+            )
+    return arts
+
+
+def _metric_rows(
+    chunk: ChunkGRF, masses: Mapping[str, float], meta: Mapping[str, Any]
+) -> pd.DataFrame:
+    """One row per method of ``chunk.estimates`` (``force_metrics``, its fitted mass; NaN for
+    a baseline), then the row ``measured`` (the plates' peaks, no RMSE); each begins with the
+    sequence metadata ``meta``, the method, the fps and the chunk's frames."""
+    frames = len(chunk.valid)
+    rows = []
+    for name, est in chunk.estimates.items():
+        row = {**meta, "method": name, "fps": chunk.fps, "chunk_frames": frames}
+        row.update(
+            force_metrics(
+                est, chunk.measured_bw, chunk.valid, chunk.stance[name], chunk.measured_stance
+            )
+        )
+        row["mass_kg"] = masses.get(name, float("nan"))
+        row["plate_mass_kg"] = chunk.plate_mass_kg
+        rows.append(row)
+    row = {**meta, "method": MEASURED, "fps": chunk.fps, "chunk_frames": frames}
+    row.update(
+        force_metrics(
+            chunk.measured_bw, chunk.measured_bw, chunk.valid, None, chunk.measured_stance
+        )
+    )
+    row.update({m: float("nan") for m in METRIC_COLUMNS if "rmse" in m})
+    row.update(mass_kg=chunk.plate_mass_kg, plate_mass_kg=chunk.plate_mass_kg)
+    rows.append(row)
+    return pd.DataFrame(rows)
 
 
 # --- per-dataset table ------------------------------------------------------------------------
