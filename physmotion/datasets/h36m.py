@@ -332,6 +332,24 @@ def video_file(root: str | os.PathLike, subject: str, take: str, camera: str) ->
     )
 
 
+def _takes_of_actions(
+    found: Mapping[str, str], actions: Sequence[str], subject: str, exclude: set[str]
+) -> list[tuple[str, list[str]]]:
+    """(action, the sorted takes of ``found`` (a subject's take -> file) of that canonical
+    action, ``subject/take`` in ``exclude`` left out; empty where none is left) per action."""
+    by_canonical: dict[str, list[str]] = {}
+    for take in found:
+        try:
+            action, _ = parse_take(take)
+        except InputError:
+            continue  # e.g. '_ALL' of some releases
+        by_canonical.setdefault(action, []).append(take)
+    return [
+        (action, sorted(t for t in by_canonical.get(action, []) if f"{subject}/{t}" not in exclude))
+        for action in actions
+    ]
+
+
 def discover_sheet(dataset: Mapping[str, Any], root: str | os.PathLike) -> pd.DataFrame:
     """The sample sheet of an ``h36m`` dataset, built from the takes found under ``root``.
 
@@ -365,17 +383,7 @@ def discover_sheet(dataset: Mapping[str, Any], root: str | os.PathLike) -> pd.Da
     rows = []
     for subject in subjects:
         found = _takes(root, source, subject)
-        by_canonical: dict[str, list[str]] = {}
-        for take in found:
-            try:
-                action, _ = parse_take(take)
-            except InputError:
-                continue  # e.g. '_ALL' of some releases
-            by_canonical.setdefault(action, []).append(take)
-        for action in actions:
-            takes = sorted(
-                t for t in by_canonical.get(action, []) if f"{subject}/{t}" not in exclude
-            )
+        for action, takes in _takes_of_actions(found, actions, subject, exclude):
             if not takes:
                 where = root / NPZ_FILE if source == "npz" else root / subject / CDF_DIR
                 raise InputError(

@@ -284,11 +284,8 @@ def ingest_sequence(
             float(ingest_config.get("level_min_span_m", DEFAULT_LEVEL_MIN_SPAN_M)),
             float(ingest_config.get("level_max_tilt_deg", DEFAULT_LEVEL_MAX_TILT_DEG)),
         )
-        joints, global_quat = motion["joints"], motion["global_quat"]
-        root_pos, root_quat, source_joints = (
-            motion["root_pos"],
-            motion["root_quat"],
-            motion["source_joints"],
+        joints, global_quat, root_pos, root_quat, source_joints = (
+            motion[k] for k in ("joints", "global_quat", "root_pos", "root_quat", "source_joints")
         )
     ground, stance_fraction = place_ground(joints, global_quat, ret.bone_lengths, fps, stance_speed)
     shift = float(ground_offset_m) - ground
@@ -384,6 +381,37 @@ INGEST_DATASETS = {
 _PER_FRAME = ("joints", "root_pos", "root_quat", "local_quat", "global_quat", "source_joints")
 
 
+def _chunk_attrs(
+    seq: Mapping[str, Any],
+    metadata: Mapping[str, Any],
+    source_path: str | os.PathLike,
+    start: int,
+    stop: int,
+) -> dict[str, Any]:
+    """The root attributes every ingest chunk has: the sequence metadata (METADATA_KEYS), the
+    chunk's frames, and what ``ingest_sequence`` found (source, retargeting, ground, floor)."""
+    attrs: dict[str, Any] = {k: str(metadata.get(k, "")) for k in METADATA_KEYS}
+    attrs.update(
+        {
+            "chunk_start": start,
+            "chunk_stop": stop,
+            "sequence_frames": seq["sequence_frames"],
+            "source_file": str(source_path),
+            "source_fps": float(seq["source_fps"]),
+            "source_frames": int(seq["source_frames"]),
+            "source_skeleton": seq["source_skeleton"],
+            "joint_map": seq["joint_map"],
+            "retarget_error_mm": float(seq["retarget_error_mm"]),
+            "retarget_worst_joint": seq["retarget_worst_joint"],
+            "ground_shift_m": float(seq["ground_shift_m"]),
+            "stance_fraction": float(seq["stance_fraction"]),
+            "floor_tilt_deg": float(seq["floor_tilt_deg"]),
+            "floor_levelled": bool(seq["floor_levelled"]),
+        }
+    )
+    return attrs
+
+
 def write_ingest_chunk(
     out_path: str | os.PathLike,
     source_path: str | os.PathLike,
@@ -427,25 +455,7 @@ def write_ingest_chunk(
     }
     if forces_path:
         datasets |= {name: (seq[name][start:stop], units) for name, units in GRF_DATASETS.items()}
-    attrs: dict[str, Any] = {k: str(metadata.get(k, "")) for k in METADATA_KEYS}
-    attrs.update(
-        {
-            "chunk_start": start,
-            "chunk_stop": stop,
-            "sequence_frames": n,
-            "source_file": str(source_path),
-            "source_fps": float(seq["source_fps"]),
-            "source_frames": int(seq["source_frames"]),
-            "source_skeleton": seq["source_skeleton"],
-            "joint_map": seq["joint_map"],
-            "retarget_error_mm": float(seq["retarget_error_mm"]),
-            "retarget_worst_joint": seq["retarget_worst_joint"],
-            "ground_shift_m": float(seq["ground_shift_m"]),
-            "stance_fraction": float(seq["stance_fraction"]),
-            "floor_tilt_deg": float(seq["floor_tilt_deg"]),
-            "floor_levelled": bool(seq["floor_levelled"]),
-        }
-    )
+    attrs = _chunk_attrs(seq, metadata, source_path, start, stop)
     config = {
         "skeleton_options": dict(skeleton_options),
         "ingest": dict(ingest_config or {}),

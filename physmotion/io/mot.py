@@ -116,8 +116,35 @@ def read_mot(path: str | os.PathLike) -> Mot:
     lines = text.splitlines()
     name, header, key_line, body = _header(lines, where)
     name = header.get("name", name)
+    labels, body = _column_labels(lines, body, header, key_line, where)
+    rows, line_of_row = _data_rows(lines, body + 1, labels, where)
+    if "nRows" in header:
+        n = _count(header["nRows"], "nRows", where, key_line["nRows"])
+        if n != len(rows):
+            raise InputError(
+                f"{where}: {len(rows)} data rows, but the header says nRows={n} "
+                f"(line {key_line['nRows']})"
+            )
+    if not rows:
+        raise InputError(f"{where}: no data rows after the column labels")
+    data = np.array(rows, dtype=np.float64)
+    _check_times(data[:, 0], line_of_row, where)
+    in_degrees = header.get("inDegrees", "no").strip().lower() in ("yes", "true", "1")
+    return Mot(
+        path=where,
+        name=name,
+        columns=tuple(labels),
+        data=data,
+        in_degrees=in_degrees,
+        header=header,
+    )
 
-    # column labels: the first non-empty line after endheader
+
+def _column_labels(
+    lines: list[str], body: int, header: dict[str, str], key_line: dict[str, int], where: str
+) -> tuple[list[str], int]:
+    """The column labels (the first non-empty line from ``body`` on, tab- or space-separated,
+    ``time`` first, no duplicates, as many as ``nColumns`` says) and the index of their line."""
     while body < len(lines) and not lines[body].strip():
         body += 1
     if body >= len(lines):
@@ -141,10 +168,17 @@ def read_mot(path: str | os.PathLike) -> Mot:
                 f"{where}, line {body + 1}: {len(labels)} column labels, but the header says "
                 f"nColumns={n} (line {key_line['nColumns']})"
             )
+    return labels, body
 
+
+def _data_rows(
+    lines: list[str], start: int, labels: list[str], where: str
+) -> tuple[list[list[float]], list[int]]:
+    """The numbers of the non-empty lines from ``start`` on, one per label each, and the
+    (1-based) line number of every row."""
     rows: list[list[float]] = []
     line_of_row: list[int] = []
-    for i in range(body + 1, len(lines)):
+    for i in range(start, len(lines)):
         fields = lines[i].split()
         if not fields:
             continue
@@ -162,17 +196,11 @@ def read_mot(path: str | os.PathLike) -> Mot:
                 f"{where}, line {i + 1}: field '{bad}' (column '{col}') is not a number"
             ) from None
         line_of_row.append(i + 1)
-    if "nRows" in header:
-        n = _count(header["nRows"], "nRows", where, key_line["nRows"])
-        if n != len(rows):
-            raise InputError(
-                f"{where}: {len(rows)} data rows, but the header says nRows={n} "
-                f"(line {key_line['nRows']})"
-            )
-    if not rows:
-        raise InputError(f"{where}: no data rows after the column labels")
-    data = np.array(rows, dtype=np.float64)
-    times = data[:, 0]
+    return rows, line_of_row
+
+
+def _check_times(times: np.ndarray, line_of_row: list[int], where: str) -> None:
+    """InputError naming the line of the first time that is not finite or does not increase."""
     if not np.isfinite(times).all():
         bad = int(np.flatnonzero(~np.isfinite(times))[0])
         raise InputError(f"{where}, line {line_of_row[bad]}: time '{times[bad]}' is not finite")
@@ -183,15 +211,6 @@ def read_mot(path: str | os.PathLike) -> Mot:
             f"{where}, line {line_of_row[bad]}: time {times[bad]:.9g} s does not increase "
             f"(the row before has {times[bad - 1]:.9g} s)"
         )
-    in_degrees = header.get("inDegrees", "no").strip().lower() in ("yes", "true", "1")
-    return Mot(
-        path=where,
-        name=name,
-        columns=tuple(labels),
-        data=data,
-        in_degrees=in_degrees,
-        header=header,
-    )
 
 
 def _is_number(text: str) -> bool:
