@@ -14,6 +14,7 @@ it; one with other settings starts over (and says so in the log).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -21,7 +22,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -329,12 +330,6 @@ def train_dlow(
         "dlow", sampler, cfg.dlow_lr, cfg.dlow_epochs, cfg.dlow_epochs_fix, ckpt, fingerprint, log
     )
     sampler.to(device).train()
-    cvae_device = next(cvae.parameters()).device
-    was_training = cvae.training
-    grad_flags = [p.requires_grad for p in cvae.parameters()]
-    cvae.to(device).eval()
-    for p in cvae.parameters():  # frozen: gradients flow through it to z only
-        p.requires_grad_(False)
     h = cfg.history
 
     def step(batch: torch.Tensor, noise: torch.Generator) -> dict[str, torch.Tensor]:
@@ -352,8 +347,8 @@ def train_dlow(
             cfg.lambda_recon,
         )
 
-    windows = torch.as_tensor(train_windows, dtype=torch.float32, device=device)
-    try:
+    with _frozen(cvae, device):  # gradients flow through the cVAE to z only
+        windows = torch.as_tensor(train_windows, dtype=torch.float32, device=device)
         out = _train_loop(
             "dlow",
             run,
@@ -369,12 +364,26 @@ def train_dlow(
             stop_after,
             log,
         )
-    finally:
-        for p, flag in zip(cvae.parameters(), grad_flags, strict=True):
-            p.requires_grad_(flag)
-        cvae.to(cvae_device).train(was_training)
     sampler.eval()
     return out
+
+
+@contextlib.contextmanager
+def _frozen(model: torch.nn.Module, device: torch.device) -> Iterator[None]:
+    """``model`` on ``device``, in eval mode and with no gradient to its weights, for the
+    block; its device, mode and ``requires_grad`` flags are restored after it."""
+    model_device = next(model.parameters()).device
+    was_training = model.training
+    grad_flags = [p.requires_grad for p in model.parameters()]
+    model.to(device).eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(model.parameters(), grad_flags, strict=True):
+            p.requires_grad_(flag)
+        model.to(model_device).train(was_training)
 
 
 def _batched(fn: Callable[[slice], torch.Tensor], n: int, batch: int) -> np.ndarray:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -366,6 +366,66 @@ def _strings(values: Iterable[object]) -> np.ndarray:
     return np.array([str(v).encode() for v in values])
 
 
+def _require_entries(
+    source: str, count: int, train_entries: Sequence[ChunkEntry], val_entries: Sequence[ChunkEntry]
+) -> None:
+    """InputError, naming the fix, where ``source`` has no train entry or there is no val
+    ground truth among the ``count`` entries."""
+    if not train_entries:
+        raise InputError(
+            f"synthesis dataset '{source}': none of the {count} chunk entries is a "
+            f"train chunk of source '{source}': mark some sheet rows train (`synth_split` or "
+            "`split`) and give their artifacts of that stage"
+        )
+    if not val_entries:
+        raise InputError(
+            f"synthesis dataset '{source}': none of the {count} chunk entries is a val "
+            f"chunk's ground truth (source '{GT_SOURCE}', ingest.h5): mark some sheet rows val "
+            "(`synth_split` or `split`) and give their ingest.h5"
+        )
+
+
+def _check_windows(
+    source: str,
+    splits: Mapping[str, tuple[WindowSet, list[dict]]],
+    length: int,
+    fps: float,
+    log: logging.Logger,
+) -> None:
+    """Log the chunks shorter than a window (``length`` frames) of the ``splits`` (name ->
+    windows, chunk-table rows); InputError for a split without any window."""
+    rows = [r for _, split_rows in splits.values() for r in split_rows]
+    short = [f"{r['path']} ({r['frames']} frames)" for r in rows if r["windows"] == 0]
+    if short:
+        log.warning(
+            "synthesis dataset '%s': %d chunk(s) shorter than a window (%d frames) give no "
+            "window: %s",
+            source,
+            len(short),
+            length,
+            ", ".join(short),
+        )
+    for name, (ws, split_rows) in splits.items():
+        if len(ws) == 0:
+            raise InputError(_no_windows(name, source, split_rows, length, fps))
+
+
+def _window_datasets(
+    train: WindowSet, val: WindowSet, table: pd.DataFrame
+) -> dict[str, tuple[np.ndarray, str]]:
+    """``write_artifact`` entries of the train and val windows and of the chunk table."""
+    datasets: dict[str, tuple[np.ndarray, str]] = {}
+    for split, ws in (("train", train), ("val", val)):
+        datasets[f"{split}/windows"] = (ws.windows, WINDOW_UNITS)
+        datasets[f"{split}/starts"] = (ws.starts, "frame (first frame of the window in its chunk)")
+        datasets[f"{split}/chunk_index"] = (ws.chunk_index, "row of chunks/*")
+    for col in _TEXT_COLUMNS:
+        datasets[f"chunks/{col}"] = (_strings(table[col]), "text (UTF-8)")
+    datasets["chunks/frames"] = (table["frames"].to_numpy(np.int64), "frames")
+    datasets["chunks/windows"] = (table["windows"].to_numpy(np.int64), "windows")
+    return datasets
+
+
 def build_dataset(
     entries: Sequence[ChunkEntry],
     source: str,
@@ -397,47 +457,14 @@ def build_dataset(
     if not source:
         raise ValueError("build_dataset: empty source name")
     train_entries, val_entries = _select(entries, source)
-    length = history + future
-    if not train_entries:
-        raise InputError(
-            f"synthesis dataset '{source}': none of the {len(entries)} chunk entries is a "
-            f"train chunk of source '{source}': mark some sheet rows train (`synth_split` or "
-            "`split`) and give their artifacts of that stage"
-        )
-    if not val_entries:
-        raise InputError(
-            f"synthesis dataset '{source}': none of the {len(entries)} chunk entries is a val "
-            f"chunk's ground truth (source '{GT_SOURCE}', ingest.h5): mark some sheet rows val "
-            "(`synth_split` or `split`) and give their ingest.h5"
-        )
+    _require_entries(source, len(entries), train_entries, val_entries)
     train, train_rows = _gather(train_entries, 0, train_stride, history, future, fps)
     val, val_rows = _gather(val_entries, len(train_rows), val_stride, history, future, fps)
     rows = train_rows + val_rows
-    short = [f"{r['path']} ({r['frames']} frames)" for r in rows if r["windows"] == 0]
-    if short:
-        log.warning(
-            "synthesis dataset '%s': %d chunk(s) shorter than a window (%d frames) give no "
-            "window: %s",
-            source,
-            len(short),
-            length,
-            ", ".join(short),
-        )
-    if len(train) == 0:
-        raise InputError(_no_windows("train", source, train_rows, length, fps))
-    if len(val) == 0:
-        raise InputError(_no_windows("val", source, val_rows, length, fps))
-
+    splits = {"train": (train, train_rows), "val": (val, val_rows)}
+    _check_windows(source, splits, history + future, fps, log)
     table = pd.DataFrame(rows)
-    datasets: dict[str, tuple[np.ndarray, str]] = {}
-    for split, ws in (("train", train), ("val", val)):
-        datasets[f"{split}/windows"] = (ws.windows, WINDOW_UNITS)
-        datasets[f"{split}/starts"] = (ws.starts, "frame (first frame of the window in its chunk)")
-        datasets[f"{split}/chunk_index"] = (ws.chunk_index, "row of chunks/*")
-    for col in _TEXT_COLUMNS:
-        datasets[f"chunks/{col}"] = (_strings(table[col]), "text (UTF-8)")
-    datasets["chunks/frames"] = (table["frames"].to_numpy(np.int64), "frames")
-    datasets["chunks/windows"] = (table["windows"].to_numpy(np.int64), "windows")
+    datasets = _window_datasets(train, val, table)
     settings = {
         "source": source,
         "history": history,
