@@ -48,7 +48,7 @@ def main(snakemake, log):
         )
         return
     if opts.get("backend") == "trajectory":
-        from physmotion.datasets.trc import make_trajectory_keypoints_artifact
+        from physmotion.keypoints.trajectory import make_trajectory_keypoints_artifact
 
         make_trajectory_keypoints_artifact(
             snakemake.input.ingest,

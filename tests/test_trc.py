@@ -1,4 +1,5 @@
-"""OpenSim TRC in (physmotion.io.trc, physmotion.datasets.trc) and the `trajectory` backend.
+"""OpenSim TRC in (physmotion.io.trc, physmotion.datasets.trc) and the `trajectory` backend
+(physmotion.keypoints.trajectory).
 
 Hand-read values are from the bundled trial (resources/grf, a copy of shared/data/grf), checked
 with ``sed -n 7p resources/grf/joints_smpl24.trc`` and ``head -3`` of the files.
@@ -216,8 +217,8 @@ def test_a_pose2sim_halpe_trc_maps_by_name_with_head_fallback_and_placed_hands(t
 def test_the_bundled_trial_ingests_with_forces_and_feeds_the_trajectory_backend(tmp_path):
     from physmotion.body.ik import make_ik_artifact
     from physmotion.datasets.ingest import sequence_frame_count, write_ingest_chunk
-    from physmotion.datasets.trc import make_trajectory_keypoints_artifact
     from physmotion.io.artifacts import Artifact
+    from physmotion.keypoints.trajectory import make_trajectory_keypoints_artifact
     from physmotion.workflow.dag import trc_options
     from tests.conftest import default_config
 

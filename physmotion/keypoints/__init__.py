@@ -1,2 +1,2 @@
-"""The keypoints stage: keypoint layouts, left/right flips, simulated, precomputed and video
-detections."""
+"""The keypoints stage: keypoint layouts, left/right flips, simulated, precomputed, video and
+trajectory (TRC) detections."""
