@@ -42,7 +42,7 @@ import numpy as np
 
 from physmotion.cameras.calibration import CalibratedCamera, read_pose2sim_toml
 from physmotion.cameras.ground_plane import camera_tilt, estimate_camera_pose
-from physmotion.cameras.triangulation import triangulate_with_flips
+from physmotion.cameras.triangulation import Triangulation, triangulate_with_flips
 from physmotion.errors import InputError
 from physmotion.evaluation.video_reference import (
     DEFAULT_STANCE_HEIGHT_M,
@@ -184,6 +184,55 @@ def _frames(mask: np.ndarray) -> list[int]:
     return [int(i) for i in np.flatnonzero(mask)]
 
 
+def _summary(
+    views: list[str],
+    dets: list[VideoDetections],
+    cams: list[CalibratedCamera],
+    tri: Triangulation,
+    stance: np.ndarray,
+    fps: float,
+) -> dict[str, Any]:
+    """The JSON summary (module docstring): stance fractions, and per view the reprojection
+    error, the flip frames, the monocular flip detector's scores and the ground-plane check."""
+    summary: dict[str, Any] = {"fps": fps, "frames": int(tri.points.shape[0]), "views": {}}
+    summary["stance_fraction"] = {
+        "left": float(stance[:, 0].mean()),
+        "right": float(stance[:, 1].mean()),
+    }
+    for v, (view, det, cam) in enumerate(zip(views, dets, cams, strict=True)):
+        detected = detect_flips(det.image, det.world, LAYOUT)
+        precision, recall = flip_detection_scores(detected, tri.flips[:, v])
+        summary["views"][view] = {
+            "reprojection_error_px_mean": float(np.nanmean(tri.reprojection_error_px[:, v])),
+            "reprojection_error_px_median": float(np.nanmedian(tri.reprojection_error_px[:, v])),
+            "flip_frames": _frames(tri.flips[:, v]),
+            "detect_flips_frames": _frames(detected),
+            "detect_flips_precision": precision,
+            "detect_flips_recall": recall,
+            "ground_plane": ground_plane_check(det, cam),
+        }
+    return summary
+
+
+def _log_summary(summary: dict[str, Any]) -> None:
+    """One log line per view of the summary's figures."""
+    for view, s in summary["views"].items():
+        g = s["ground_plane"]
+        LOG.info(
+            "%s: reprojection %.1f px (median %.1f); flips %s; detect_flips P %.2f R %.2f; "
+            "ground plane: height %+.1f cm, pitch %+.1f deg, roll %+.1f deg",
+            view,
+            s["reprojection_error_px_mean"],
+            s["reprojection_error_px_median"],
+            s["flip_frames"] or "none",
+            s["detect_flips_precision"],
+            s["detect_flips_recall"],
+            g["height_error_cm"],
+            g["pitch_error_deg"],
+            g["roll_error_deg"],
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     args = parse_args(argv)
@@ -242,42 +291,12 @@ def main(argv: list[str] | None = None) -> int:
         float64=["fps"],
     )
 
-    summary: dict[str, Any] = {"fps": fps, "frames": int(joints.shape[0]), "views": {}}
-    summary["stance_fraction"] = {
-        "left": float(stance[:, 0].mean()),
-        "right": float(stance[:, 1].mean()),
-    }
-    for v, (view, det, cam) in enumerate(zip(views, dets, cams, strict=True)):
-        detected = detect_flips(det.image, det.world, LAYOUT)
-        precision, recall = flip_detection_scores(detected, tri.flips[:, v])
-        summary["views"][view] = {
-            "reprojection_error_px_mean": float(np.nanmean(tri.reprojection_error_px[:, v])),
-            "reprojection_error_px_median": float(np.nanmedian(tri.reprojection_error_px[:, v])),
-            "flip_frames": _frames(tri.flips[:, v]),
-            "detect_flips_frames": _frames(detected),
-            "detect_flips_precision": precision,
-            "detect_flips_recall": recall,
-            "ground_plane": ground_plane_check(det, cam),
-        }
+    summary = _summary(views, dets, cams, tri, stance, fps)
     summary_path = args.summary or args.output.with_name(f"{args.output.stem}_summary.json")
     with atomic_text(summary_path) as fh:
         json.dump(summary, fh, indent=2, allow_nan=True)
         fh.write("\n")
-    for view, s in summary["views"].items():
-        g = s["ground_plane"]
-        LOG.info(
-            "%s: reprojection %.1f px (median %.1f); flips %s; detect_flips P %.2f R %.2f; "
-            "ground plane: height %+.1f cm, pitch %+.1f deg, roll %+.1f deg",
-            view,
-            s["reprojection_error_px_mean"],
-            s["reprojection_error_px_median"],
-            s["flip_frames"] or "none",
-            s["detect_flips_precision"],
-            s["detect_flips_recall"],
-            g["height_error_cm"],
-            g["pitch_error_deg"],
-            g["roll_error_deg"],
-        )
+    _log_summary(summary)
     LOG.info("wrote %s and %s", args.output, summary_path)
     return 0
 
