@@ -62,7 +62,7 @@ LOSS_RANGE = 1e-6
 _LOSS_STYLES = ("-", "-.")
 
 
-# --- per-joint jitter -------------------------------------------------------------------------
+# --- helpers on arrays ------------------------------------------------------------------------
 
 
 def per_joint_acceleration_mm(pred: np.ndarray) -> np.ndarray:

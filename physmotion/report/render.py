@@ -215,7 +215,7 @@ def crop_window(
     return out[0], out[1], out[2], out[3]
 
 
-# --- the scene --------------------------------------------------------------------------------
+# --- drawing a scene --------------------------------------------------------------------------
 
 
 def _legend_handles(o: RenderOptions, stages: Sequence[str] = RENDER_STAGES) -> list[Line2D]:
