@@ -51,12 +51,14 @@ def test_markdown_tables_html():
     assert page.index("</table>") < page.index("<p>Contact-force checks:</p>")
 
 
-def test_tables_figure_style_and_synthesis_figures_do_not_load_torch():
+def test_io_figure_style_and_synthesis_figures_and_tables_do_not_load_torch():
     # import-linter sees static imports only: this catches a torch import reached at run time
     code = (
-        "import sys\n"
-        "import physmotion.io.artifacts, physmotion.io.tables, physmotion.report.style\n"
-        "import physmotion.synthesis.plots, physmotion.synthesis.tables\n"
+        "import importlib, pkgutil, sys\n"
+        "import physmotion.io\n"
+        "for m in pkgutil.iter_modules(physmotion.io.__path__):\n"
+        "    importlib.import_module('physmotion.io.' + m.name)\n"
+        "import physmotion.report.style, physmotion.synthesis.plots, physmotion.synthesis.tables\n"
         "loaded = sorted(m for m in ('torch', 'physmotion.dynamics', 'physmotion.evaluation')"
         " if m in sys.modules)\n"
         "assert not loaded, loaded\n"
