@@ -13,7 +13,6 @@ families of tables (docs/metrics.md).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -24,8 +23,9 @@ import pandas as pd
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.evaluation.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
+from physmotion.evaluation.rates import evaluation_rates
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
-from physmotion.workflow.config import evaluation_rates
+from physmotion.io.tables import markdown_table
 
 GT_STAGE = "gt"
 """The ``stage`` of the ground truth's own plausibility row."""
@@ -187,7 +187,7 @@ def evaluate_chunk(
         stage_paths: stage name -> artifact path, in table order.
         options: the ``evaluate:`` config section (EVALUATE_DEFAULTS for missing keys;
             ``extra_fps``: the rates besides the working fps, default
-            physmotion.workflow.config.EVALUATE_EXTRA_FPS).
+            physmotion.evaluation.rates.EVALUATE_EXTRA_FPS).
         ground_z: the ground height; None: the ground truth's (``ground_offset_m`` of its
             ingest), or 0 without ground truth.
         align: the stages' world frame is not the ground truth's (detections whose camera was
@@ -404,17 +404,6 @@ def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None)
 # --- markdown ---------------------------------------------------------------------------------
 
 
-def format_value(value: Any, digits: int) -> str:
-    """A table cell: a number with ``digits`` decimals, NaN as ``n/a``, anything else as text."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return str(value)
-    if math.isnan(x):
-        return "n/a"
-    return f"{x:.{digits}f}"
-
-
 def _digits(metric: str) -> int:
     if metric == "cop_frames":
         return 0
@@ -465,24 +454,6 @@ def _subsampled(rates: Sequence[float], fps: float) -> list[str]:
             nth = {2: "2nd", 3: "3rd"}.get(step, f"{step}th")
             out.append(f"{r:g} fps (every {nth} frame: frames 0, {step}, {2 * step}, ...)")
     return out
-
-
-def markdown_table(rows: pd.DataFrame, cols: Sequence[str], fmt: Mapping[str, int]) -> list[str]:
-    """The lines of a Markdown pipe table of ``rows``' columns ``cols``: ``stage`` as text,
-    ``frames`` as an integer, every other cell by :func:`format_value` with ``fmt[col]``
-    decimals (default 2)."""
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    for _, r in rows.iterrows():
-        vals = []
-        for c in cols:
-            if c == "stage":
-                vals.append(str(r[c]))
-            elif c == "frames":
-                vals.append(str(int(r[c])))
-            else:
-                vals.append(format_value(r[c], fmt.get(c, 2)))
-        lines.append("| " + " | ".join(vals) + " |")
-    return lines
 
 
 def estimation_markdown(summary: pd.DataFrame, dataset: str, fps: float) -> str:

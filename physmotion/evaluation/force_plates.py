@@ -14,10 +14,11 @@ scores the physics fit's forces against them, beside a kinematic baseline:
 * ``valid_frames``: the frames where the feet stand on measured plates only;
 * ``kinematic_baseline``: ``m (g + a_com_z)`` split between the feet in kinematic contact by
   their distance to the centre of mass's ground projection (in body weights: mass cancels);
-* ``force_metrics``: per-foot and total vertical force RMSE in body weights, peaks, and stance
-  detection agreement;
+* ``force_metrics`` (physmotion.evaluation.grf_metrics): per-foot and total vertical force
+  RMSE in body weights, peaks, and stance detection agreement;
 * ``compare_chunk`` reads one chunk's artifacts and returns the metric rows and the series
-  ``grf_figure`` draws; ``summarize_chunks`` / ``grf_markdown`` make the per-dataset table.
+  physmotion.report.force_plates_plot.grf_figure draws; ``summarize_chunks`` /
+  ``grf_markdown`` make the per-dataset table.
 
 Arrays are numpy float64, SI units, world frame z up. Body weights (BW): a force divided by
 ``m g``, the estimate by its own fitted mass (physfit ``body_mass_kg``), the measurement by the
@@ -34,26 +35,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from matplotlib.figure import Figure
-from matplotlib.patches import Patch
 
 from physmotion.body import contacts, skeleton
 from physmotion.evaluation import plausibility as pl
-from physmotion.evaluation.estimation import markdown_table
-from physmotion.fitting.smoothing import butter_lowpass
-from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
-from physmotion.report.plots import (
-    CONTACT_SHADE,
-    FEET,
-    STAGE_COLORS,
-    chunk_title,
-    contact_forces_and_weight,
-    foot_vertical_forces,
-    label_runs,
-    new_figure,
-    run_extent_s,
-    set_figure_title,
+from physmotion.evaluation.feet import contact_forces_and_weight, foot_vertical_forces
+from physmotion.evaluation.grf_metrics import (
+    METRIC_COLUMNS,
+    STANCE_NAMES,
+    force_metrics,
+    stance_scores,
 )
+from physmotion.fitting.smoothing import butter_lowpass
+from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError, chunk_title
+from physmotion.io.tables import markdown_table
 
 GRAVITY = pl.GRAVITY
 
@@ -261,88 +255,6 @@ def kinematic_baseline(
     return total[:, None] * w
 
 
-# --- metrics ----------------------------------------------------------------------------------
-
-STANCE_NAMES: tuple[str, ...] = ("stance_tp", "stance_fp", "stance_fn", "stance_tn")
-
-
-def rmse(estimate: np.ndarray, reference: np.ndarray, valid: np.ndarray) -> float:
-    """Root mean square of ``estimate - reference`` over the ``valid`` frames (axis 0; every
-    other axis pooled). NaN without a valid frame."""
-    e = np.asarray(estimate, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    r = np.asarray(reference, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    if e.size == 0:
-        return float("nan")
-    return float(np.sqrt(np.mean((e - r) ** 2)))
-
-
-def stance_counts(detected: np.ndarray, measured: np.ndarray, valid: np.ndarray) -> dict[str, int]:
-    """True/false positives/negatives of a (T, 2) stance detection against the measured stance
-    (T, 2) over the ``valid`` frames, both feet pooled (positive = stance)."""
-    v = np.asarray(valid, dtype=bool)
-    d = np.asarray(detected, dtype=bool)[v]
-    m = np.asarray(measured, dtype=bool)[v]
-    return {
-        "stance_tp": int((d & m).sum()),
-        "stance_fp": int((d & ~m).sum()),
-        "stance_fn": int((~d & m).sum()),
-        "stance_tn": int((~d & ~m).sum()),
-    }
-
-
-def stance_scores(tp: float, fp: float, fn: float, tn: float) -> dict[str, float]:
-    """Accuracy, precision and recall of stance detection from its counts (NaN where the
-    denominator is 0)."""
-
-    def ratio(a: float, b: float) -> float:
-        return float(a) / float(b) if b > 0 else float("nan")
-
-    return {
-        "stance_accuracy": ratio(tp + tn, tp + fp + fn + tn),
-        "stance_precision": ratio(tp, tp + fp),
-        "stance_recall": ratio(tp, tp + fn),
-    }
-
-
-def _peak(x: np.ndarray, valid: np.ndarray) -> float:
-    v = np.asarray(x, dtype=np.float64)[np.asarray(valid, dtype=bool)]
-    return float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
-
-
-def force_metrics(
-    estimate_bw: np.ndarray,
-    measured_bw: np.ndarray,
-    valid: np.ndarray,
-    detected_stance: np.ndarray | None,
-    measured_stance: np.ndarray,
-) -> dict[str, float]:
-    """The metrics of one method over the ``valid`` frames: vertical GRF RMSE (BW) of the left
-    foot, the right foot, both feet pooled (``grf_rmse_feet_bw`` = sqrt of the mean of the two
-    squares) and the total; the method's peak per foot (BW); stance counts and scores of
-    ``detected_stance`` against ``measured_stance`` (both (T, 2) bool; None: NaN)."""
-    est = np.asarray(estimate_bw, dtype=np.float64)
-    ref = np.asarray(measured_bw, dtype=np.float64)
-    v = np.asarray(valid, dtype=bool)
-    out = {
-        "frames": int(v.sum()),
-        "grf_rmse_left_bw": rmse(est[:, 0], ref[:, 0], v),
-        "grf_rmse_right_bw": rmse(est[:, 1], ref[:, 1], v),
-        "grf_rmse_feet_bw": rmse(est, ref, v),
-        "total_rmse_bw": rmse(est.sum(axis=1), ref.sum(axis=1), v),
-        "peak_left_bw": _peak(est[:, 0], v),
-        "peak_right_bw": _peak(est[:, 1], v),
-    }
-    if detected_stance is None:
-        counts = dict.fromkeys(STANCE_NAMES, float("nan"))
-        out.update(counts)
-        out.update(stance_scores(0, 0, 0, 0))
-    else:
-        counts = stance_counts(detected_stance, measured_stance, v)
-        out.update(counts)
-        out.update(stance_scores(*(counts[k] for k in STANCE_NAMES)))
-    return out
-
-
 # --- one chunk --------------------------------------------------------------------------------
 
 GRF_DEFAULTS: dict[str, float] = {
@@ -359,18 +271,6 @@ lowest contact point is under ``contact_height_m`` above the ground and slower t
 MEASURED = "measured"
 BASELINE_KINFIT, BASELINE_GT = "baseline_kinfit", "baseline_gt"
 PHYSFIT = "physfit"
-METRIC_COLUMNS: tuple[str, ...] = (
-    "grf_rmse_left_bw",
-    "grf_rmse_right_bw",
-    "grf_rmse_feet_bw",
-    "total_rmse_bw",
-    "peak_left_bw",
-    "peak_right_bw",
-    "stance_accuracy",
-    "stance_precision",
-    "stance_recall",
-)
-"""The metric columns of a ``grf.tsv`` row, in table order (then the stance counts)."""
 
 
 def _options(options: Mapping[str, Any] | None) -> dict[str, float]:
@@ -445,14 +345,8 @@ def compare_chunk(
     gt = Artifact(ingest)
     fps = gt.fps
     frames = int(gt.read("joints").shape[0])
-    arts = {BASELINE_KINFIT: Artifact(kinfit), PHYSFIT: Artifact(physfit)}
-    arts.update({name: Artifact(p) for name, p in (ablations or {}).items()})
-    for art in arts.values():
-        if art.fps != fps or int(art.read("joints").shape[0]) != frames:
-            raise ArtifactError(
-                f"{art.path}: {art.read('joints').shape[0]} frames at {art.fps:g} fps do not "
-                f"match {gt.path} ({frames} frames at {fps:g} fps)"
-            )
+    paths = {BASELINE_KINFIT: kinfit, PHYSFIT: physfit, **(ablations or {})}
+    arts = _matching_artifacts(paths, gt, frames)
     force = gt.read("grf/force")
     if force.shape != (frames, 2, 3):
         raise ArtifactError(f"{gt.path}: grf/force {force.shape}, expected ({frames}, 2, 3)")
@@ -485,20 +379,7 @@ def compare_chunk(
     stance[BASELINE_GT] = gt_contact
     estimates[BASELINE_GT] = kinematic_baseline(gt_joints, gt_points, gt_contact, fps, lowpass)
 
-    meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
-    rows = []
-    for name, est in estimates.items():
-        row = {**meta, "method": name, "fps": fps, "chunk_frames": frames}
-        row.update(force_metrics(est, measured_bw, valid, stance[name], measured_stance))
-        row["mass_kg"] = masses.get(name, float("nan"))
-        row["plate_mass_kg"] = mass
-        rows.append(row)
-    row = {**meta, "method": MEASURED, "fps": fps, "chunk_frames": frames}
-    row.update(force_metrics(measured_bw, measured_bw, valid, None, measured_stance))
-    row.update({m: float("nan") for m in METRIC_COLUMNS if "rmse" in m})
-    row.update(mass_kg=mass, plate_mass_kg=mass)
-    rows.append(row)
-    return ChunkGRF(
+    chunk = ChunkGRF(
         fps=fps,
         title=chunk_title(gt),
         valid=valid,
@@ -507,98 +388,55 @@ def compare_chunk(
         plate_mass_kg=mass,
         estimates=estimates,
         stance=stance,
-        rows=pd.DataFrame(rows),
+        rows=pd.DataFrame(),
     )
+    meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
+    chunk.rows = _metric_rows(chunk, masses, meta)
+    return chunk
 
 
-# --- the figure -------------------------------------------------------------------------------
-
-METHOD_STYLES: dict[str, dict[str, Any]] = {
-    MEASURED: {"color": "black", "lw": 2.2, "label": "measured (force plates)"},
-    PHYSFIT: {"color": STAGE_COLORS["physfit"], "lw": 1.6, "label": "physics fit"},
-    BASELINE_KINFIT: {
-        "color": STAGE_COLORS["kinfit"],
-        "lw": 1.3,
-        "ls": "--",
-        "label": "kinematic baseline (kinematic fit)",
-    },
-    BASELINE_GT: {
-        "color": "tab:gray",
-        "lw": 1.3,
-        "ls": ":",
-        "label": "kinematic baseline (ground-truth motion)",
-    },
-}
-ABLATION_COLOR = "tab:pink"
-"""Physics-fit ablations (any other method), dash-dotted."""
-_STRIPS = ((MEASURED, -0.26, "black"), (PHYSFIT, -0.14, STAGE_COLORS["physfit"]))
-_STRIP_HEIGHT = 0.09
-_STRIP_LABELS = {MEASURED: "measured stance (strip)", PHYSFIT: "physics-fit stance (strip)"}
+def _matching_artifacts(
+    paths: Mapping[str, str | os.PathLike], gt: Artifact, frames: int
+) -> dict[str, Artifact]:
+    """name -> Artifact of ``paths``, each checked to have ``gt``'s frames and fps."""
+    arts = {name: Artifact(p) for name, p in paths.items()}
+    for art in arts.values():
+        if art.fps != gt.fps or int(art.read("joints").shape[0]) != frames:
+            raise ArtifactError(
+                f"{art.path}: {art.read('joints').shape[0]} frames at {art.fps:g} fps do not "
+                f"match {gt.path} ({frames} frames at {gt.fps:g} fps)"
+            )
+    return arts
 
 
-def _style(name: str) -> dict[str, Any]:
-    return METHOD_STYLES.get(name, {"color": ABLATION_COLOR, "lw": 1.2, "ls": "-.", "label": name})
-
-
-def grf_figure(chunk: ChunkGRF) -> Figure:
-    """Vertical ground reaction force over time in body weights: left foot, right foot and
-    both together; measured, physics fit (and ablations), the kinematic baselines. Frames not
-    scored (``valid`` False) are shaded; under each foot's curves two strips mark the measured
-    stance (force above the threshold) and the physics fit's stance (``physics_stance``)."""
-    t = np.arange(chunk.valid.shape[0]) / chunk.fps
-    frames = len(t)
-    series = {MEASURED: chunk.measured_bw, **chunk.estimates}
-    fig = new_figure(13, 9.5)
-    axes = fig.subplots(3, 1, sharex=True)
-    top = 1.2
-    for est in series.values():
-        with np.errstate(invalid="ignore"):
-            top = max(top, 1.08 * float(np.nanmax(est.sum(axis=1), initial=0.0)))
-    for i, ax in enumerate(axes):
-        label: str | None = "not scored (off the plates)"
-        for start, stop in label_runs(~chunk.valid):
-            lo, hi = run_extent_s(start, stop, frames, chunk.fps)
-            ax.axvspan(lo, hi, label=label, gid="invalid", **CONTACT_SHADE)
-            label = None
-        for name, est in series.items():
-            y = est[:, i] if i < 2 else est.sum(axis=1)
-            ax.plot(t, y, **_style(name))
-        ax.axhline(1.0, color="black", lw=0.8, ls="--", alpha=0.6)
-        if i < 2:
-            for name, y0, color in _STRIPS:
-                mask = chunk.measured_stance[:, i] if name == MEASURED else chunk.stance[name][:, i]
-                spans = [
-                    run_extent_s(a, b, frames, chunk.fps) for a, b in label_runs(np.asarray(mask))
-                ]
-                ax.broken_barh(
-                    [(lo, hi - lo) for lo, hi in spans],
-                    (y0, _STRIP_HEIGHT),
-                    color=color,
-                    gid=f"stance_{name}",
-                )
-            ax.set_title(f"{FEET[i]} foot", loc="left")
-            ax.set_ylim(-0.3, top)
-        else:
-            ax.set_title("both feet (total)", loc="left")
-            ax.set_ylim(-0.05, top)
-        ax.set_ylabel("vertical force (BW)")
-        ax.grid(alpha=0.3)
-        ax.set_xlim(t[0], t[-1] if frames > 1 else t[0] + 1.0 / chunk.fps)
-    handles, labels = axes[0].get_legend_handles_labels()
-    for name, _, color in _STRIPS:
-        handles.append(Patch(color=color))
-        labels.append(_STRIP_LABELS[name])
-    axes[0].legend(
-        handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9
+def _metric_rows(
+    chunk: ChunkGRF, masses: Mapping[str, float], meta: Mapping[str, Any]
+) -> pd.DataFrame:
+    """One row per method of ``chunk.estimates`` (``force_metrics``, its fitted mass; NaN for
+    a baseline), then the row ``measured`` (the plates' peaks, no RMSE); each begins with the
+    sequence metadata ``meta``, the method, the fps and the chunk's frames."""
+    frames = len(chunk.valid)
+    rows = []
+    for name, est in chunk.estimates.items():
+        row = {**meta, "method": name, "fps": chunk.fps, "chunk_frames": frames}
+        row.update(
+            force_metrics(
+                est, chunk.measured_bw, chunk.valid, chunk.stance[name], chunk.measured_stance
+            )
+        )
+        row["mass_kg"] = masses.get(name, float("nan"))
+        row["plate_mass_kg"] = chunk.plate_mass_kg
+        rows.append(row)
+    row = {**meta, "method": MEASURED, "fps": chunk.fps, "chunk_frames": frames}
+    row.update(
+        force_metrics(
+            chunk.measured_bw, chunk.measured_bw, chunk.valid, None, chunk.measured_stance
+        )
     )
-    axes[-1].set_xlabel("time (s)")
-    set_figure_title(
-        fig,
-        chunk.title,
-        f"vertical ground reaction force (body weights; measured: plate mass "
-        f"{chunk.plate_mass_kg:.1f} kg)",
-    )
-    return fig
+    row.update({m: float("nan") for m in METRIC_COLUMNS if "rmse" in m})
+    row.update(mass_kg=chunk.plate_mass_kg, plate_mass_kg=chunk.plate_mass_kg)
+    rows.append(row)
+    return pd.DataFrame(rows)
 
 
 # --- per-dataset table ------------------------------------------------------------------------
