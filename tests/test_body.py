@@ -10,6 +10,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from physmotion.body import contacts, skeleton
+from physmotion.body.contacts import contact_points_world
 from physmotion.body.kinematics import forward_kinematics, rest_offsets
 from physmotion.body.mass import (
     DE_LEVA_FRACTIONS,
@@ -21,7 +22,6 @@ from physmotion.body.mass import (
     body_params_from_beta,
     body_primitives,
     combine_primitives,
-    contact_points_world,
     primitive_inertia,
 )
 from physmotion.body.shape import ShapeSpace, fit_shape_space
@@ -328,6 +328,21 @@ def test_contact_points_world_in_a_random_pose():
             offset = params.contact_offsets[4 * side + c].numpy()
             expected = joints[:, ankle].numpy() + rot.apply(offset)
             np.testing.assert_allclose(points[:, 4 * side + c], expected, atol=1e-12)
+
+
+def test_contact_model_constants_and_per_foot_grouping():
+    assert contacts.NUM_CONTACTS == len(contacts.CONTACT_NAMES) == 8
+    assert contacts.FRICTION_MU == 1.0  # SPEC.md, Table 6
+    left = [i for i, n in enumerate(contacts.CONTACT_NAMES) if n.startswith("left_")]
+    assert left == [0, 1, 2, 3]
+    assert list(contacts.FOOT_OF_POINT) == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert contacts.CONTACT_ANKLE == (7,) * 4 + (8,) * 4
+    assert [skeleton.JOINT_NAMES[a] for a in contacts.ANKLES] == ["left_ankle", "right_ankle"]
+    x = np.arange(3 * 8 * 2).reshape(3, 8, 2)
+    grouped = contacts.per_foot(x)
+    assert grouped.shape == (3, 2, 4, 2)
+    for i in range(8):
+        np.testing.assert_array_equal(grouped[:, contacts.FOOT_OF_POINT[i], i % 4], x[:, i])
 
 
 def test_inertia_tensors_are_physical(mean_bone_lengths):

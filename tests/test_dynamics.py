@@ -16,7 +16,13 @@ from physmotion.body import kinematics, skeleton
 from physmotion.body import mass as body_module
 from physmotion.body.contacts import contact_offsets
 from physmotion.body.mass import BodyParams
-from physmotion.body.rotations import quat_exp, quat_mul, quat_normalize, quat_rotate
+from physmotion.body.rotations import (
+    quat_exp,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+    quat_to_matrix,
+)
 from physmotion.dynamics import _kernel as _dynamics_kernel
 from physmotion.dynamics import rnea as dynamics
 from physmotion.dynamics.finite_differences import finite_differences
@@ -351,6 +357,25 @@ def test_contact_jacobian_transpose_equals_virtual_work():
         for j in range(1, NJ):
             if j not in chain:
                 assert jtf[6 + 3 * (j - 1) : 9 + 3 * (j - 1)].abs().max() == 0
+
+
+@pytest.mark.parametrize("method", ("composite", "rnea"))
+def test_root_residual_affine_reproduces_the_residual_and_has_the_analytic_force_rows(method):
+    rng = np.random.default_rng(7)
+    body = random_body(rng)
+    state = random_state(rng, 20)
+    r0, jac = dynamics.root_residual_affine(*state, body, method=method)
+    assert r0.shape == (20, 6) and jac.shape == (20, 6, 24)
+    forces = _t(rng.normal(size=(20, 8, 3)) * 200.0)
+    ref = dynamics.root_residual(*state, forces, body, method="rnea").wrench
+    got = r0 + torch.bmm(jac, forces.reshape(20, 24, 1))[..., 0]
+    assert ((got - ref).abs().max(-1).values / ref.abs().max(-1).values).max() < 1e-10
+    # force rows: the residual force is F - R_0^T sum_i f_i, so d/df_i = -R_0^T for every i
+    rot0 = quat_to_matrix(state[1])
+    for i in range(8):
+        torch.testing.assert_close(
+            jac[:, :3, 3 * i : 3 * i + 3], -rot0.transpose(-1, -2), rtol=0, atol=1e-12
+        )
 
 
 def _subtree(j: int) -> set[int]:

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 import torch
 
-from physmotion.body import kinematics, skeleton
+from physmotion.body import contacts, kinematics, skeleton
 from physmotion.body.rotations import quat_exp, quat_mul, quat_rotate
 from physmotion.evaluation import estimation as evaluation
 from physmotion.evaluation import plausibility as pl
@@ -148,19 +148,19 @@ def test_too_fast_a_horizontal_push_is_bounded_by_friction_and_locally_optimal()
     base = objective(np.nan_to_num(best.forces))
     np.testing.assert_allclose(base, (best.residual_per_kg[1:-1] ** 2).sum(-1), rtol=1e-12)
     rng = np.random.default_rng(0)
-    edges = pl.pyramid_edges()
+    edges = contacts.pyramid_edges()
     for _ in range(20):
         delta = np.einsum("tik,kc->tic", rng.random((t, 8, 4)), edges) * 5.0  # adds force
         assert (objective(np.nan_to_num(best.forces) + delta) >= base - 1e-9).all()
 
 
 def test_pyramid_edges_lie_on_the_cone():
-    e = pl.pyramid_edges(mu=0.5, n=4)
+    e = contacts.pyramid_edges(mu=0.5, n=4)
     np.testing.assert_allclose(
         e, [[0.5, 0, 1], [0, 0.5, 1], [-0.5, 0, 1], [0, -0.5, 1]], atol=1e-15
     )
     with pytest.raises(ValueError, match="3 edges"):
-        pl.pyramid_edges(n=2)
+        contacts.pyramid_edges(n=2)
 
 
 # --- residual, penetration, labels, skate -----------------------------------------------------

@@ -38,6 +38,9 @@ import numpy as np
 import torch
 
 from physmotion.body import contacts, skeleton
+
+# Re-exported: physmotion.fitting.physfit imports it from here (new code: physmotion.body.contacts).
+from physmotion.body.contacts import contact_points_world  # noqa: F401
 from physmotion.body.kinematics import rest_offsets
 from physmotion.body.rotations import Tensor
 
@@ -439,8 +442,3 @@ def body_params_from_beta(shape_space, beta: Tensor, density: float = DENSITY) -
     """``body_params`` of the bone lengths ``shape_space.bone_lengths(beta)``
     (physmotion.body.shape)."""
     return body_params(shape_space.bone_lengths(beta), density)
-
-
-def contact_points_world(joints: Tensor, global_quat: Tensor, params: BodyParams) -> Tensor:
-    """(T, 8, 3) world positions of the foot contact points (``contacts.contact_points``)."""
-    return contacts.contact_points(joints, global_quat, params.bone_lengths)

@@ -48,7 +48,7 @@ import numpy as np
 import torch
 
 from physmotion.body import skeleton
-from physmotion.body.contacts import ANKLES
+from physmotion.body.contacts import CONTACT_ANKLE, NUM_CONTACTS
 from physmotion.body.mass import BodyParams
 from physmotion.dynamics import _kernel
 from physmotion.dynamics.spatial import (
@@ -69,7 +69,6 @@ Tensor = torch.Tensor
 GRAVITY = 9.81  # m/s^2, along world -z
 NUM_JOINTS = skeleton.NUM_JOINTS
 NV = 6 + 3 * (NUM_JOINTS - 1)  # 75 generalised velocity / force coordinates
-NUM_CONTACTS = 8
 QUAT_NORM_TOL = 1e-3
 
 # --- the tree, precomputed once ---------------------------------------------------------------
@@ -100,8 +99,6 @@ def _ancestor_matrix() -> np.ndarray:
 
 
 _ANCESTORS_NP = _ancestor_matrix()
-# Contact point i hangs from ankle CONTACT_ANKLE[i] (left 4 on joint 7, right 4 on joint 8).
-CONTACT_ANKLE = (ANKLES[0],) * 4 + (ANKLES[1],) * 4
 _CONTACT_ANKLE_IDX = torch.as_tensor(CONTACT_ANKLE, dtype=torch.int64)
 _ANCESTORS_OF_PARENT_NP = np.zeros_like(_ANCESTORS_NP)  # row i: the ancestors of i's parent
 _ANCESTORS_OF_PARENT_NP[1:] = _ANCESTORS_NP[_PARENTS_NP[1:]]
@@ -633,6 +630,39 @@ def root_residual(
     else:
         raise ValueError(f"method must be 'auto', 'kernel', 'composite' or 'rnea', got {method!r}")
     return RootResidual(wrench=wrench, per_kg=wrench / body.mass.to(wrench.dtype).sum())
+
+
+def root_residual_affine(
+    root_pos: Tensor,
+    root_quat: Tensor,
+    local_quat: Tensor,
+    v: Tensor,
+    a: Tensor,
+    body: BodyParams,
+    *,
+    gravity: float = GRAVITY,
+    method: Literal["auto", "kernel", "composite", "rnea"] = "auto",
+) -> tuple[Tensor, Tensor]:
+    """``(r0, J)`` with ``root_residual(..., forces).wrench = r0 + J forces`` for one motion.
+
+    The root residual is affine in the contact forces (``tau - J^T f``, with J of the motion
+    alone), so a fit that changes only the forces, or a solver for the best forces, needs
+    these two once: r0 (T, 6) the wrench without forces, J (T, 6, 24) its derivative in the
+    frame's (8, 3) forces flattened point-major (exact; one forward and 6 backward passes of
+    ``root_residual``, whose frames are independent). Detached; inputs are not validated.
+    """
+    shape = (v.shape[0], NUM_CONTACTS, 3)
+    zero = torch.zeros(shape, dtype=v.dtype, device=v.device, requires_grad=True)
+    with torch.enable_grad():
+        wrench = root_residual(
+            root_pos, root_quat, local_quat, v, a, zero, body,
+            gravity=gravity, method=method, validate=False,
+        ).wrench  # fmt: skip
+        rows = [
+            torch.autograd.grad(wrench[:, c].sum(), zero, retain_graph=c < 5)[0] for c in range(6)
+        ]
+    jacobian = torch.stack([r.reshape(r.shape[0], -1) for r in rows], dim=1)
+    return wrench.detach(), jacobian.detach()
 
 
 def kernel_available() -> bool:

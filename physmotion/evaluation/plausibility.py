@@ -32,6 +32,13 @@ import torch
 from scipy.optimize import nnls
 
 from physmotion.body import contacts
+from physmotion.body.contacts import (
+    FRICTION_MU,
+    NUM_CONTACTS,
+    PYRAMID_EDGES,
+    per_foot,
+    pyramid_edges,
+)
 from physmotion.body.kinematics import forward_kinematics
 from physmotion.body.mass import BodyParams, body_params
 from physmotion.body.rotations import as_tensor, quat_normalize, quat_to_matrix
@@ -39,16 +46,11 @@ from physmotion.dynamics import rnea as dynamics
 from physmotion.dynamics.finite_differences import Scheme, finite_differences
 
 GRAVITY = dynamics.GRAVITY
-NUM_CONTACTS = dynamics.NUM_CONTACTS
-FOOT_OF_POINT = np.repeat([0, 1], 4)
-"""Foot (0 left, 1 right) of each of the 8 contact points."""
 
 # Defaults (config keys under ``evaluate:``; docs/metrics.md).
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_MPS = 0.2
 BEST_FORCES_MAX_HEIGHT_M = 0.1
-FRICTION_MU = 1.0
-PYRAMID_EDGES = 4
 VIOLATION_TOL_BW = 1e-3
 """Force violations smaller than this fraction of body weight (about 0.7 N) are not counted."""
 COP_MIN_LOAD_BW = 0.05
@@ -162,19 +164,6 @@ class BestForces(NamedTuple):
     forces: np.ndarray
     residual_per_kg: np.ndarray
     allowed: np.ndarray
-
-
-def pyramid_edges(mu: float = FRICTION_MU, n: int = PYRAMID_EDGES) -> np.ndarray:
-    """(n, 3) edges (mu cos a, mu sin a, 1), a = 2 pi k / n, of the linearised friction cone.
-
-    Non-negative combinations of the edges span a pyramid inscribed in the cone
-    ||f_t|| <= mu f_z (for n = 4 the square |f_x| + |f_y| <= mu f_z), so every force they give
-    is unilateral and satisfies the exact friction cone.
-    """
-    if n < 3:
-        raise ValueError(f"a friction pyramid needs at least 3 edges, got {n}")
-    a = 2.0 * np.pi * np.arange(n) / n
-    return np.stack([mu * np.cos(a), mu * np.sin(a), np.ones(n)], axis=1)
 
 
 def best_nonnegative_forces(
@@ -431,8 +420,7 @@ def force_cap_violation_max_N(forces: np.ndarray, body_weight_N: float) -> float
 
 def swing_feet(labels: np.ndarray) -> np.ndarray:
     """(T, 2) bool: foot (left, right) is in swing, none of its 4 points in GT contact."""
-    lab = np.asarray(labels, dtype=bool)
-    return ~lab.reshape(lab.shape[0], 2, 4).any(axis=-1)
+    return ~per_foot(np.asarray(labels, dtype=bool)).any(axis=-1)
 
 
 def swing_load_frac_bw(forces: np.ndarray, labels: np.ndarray, body_weight_N: float) -> float:
@@ -444,7 +432,7 @@ def swing_load_frac_bw(forces: np.ndarray, labels: np.ndarray, body_weight_N: fl
     f, lab = _finite_forces(forces, labels)
     if not f.size:
         return float("nan")
-    load = np.maximum(f[..., 2], 0.0).reshape(-1, 2, 4).sum(-1)  # (T, 2) per foot
+    load = per_foot(np.maximum(f[..., 2], 0.0)).sum(-1)  # (T, 2) per foot
     return float((load * swing_feet(lab)).sum(-1).mean() / body_weight_N)
 
 
