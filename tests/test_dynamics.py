@@ -25,7 +25,7 @@ from physmotion.body.rotations import (
 )
 from physmotion.dynamics import _kernel as _dynamics_kernel
 from physmotion.dynamics import rnea as dynamics
-from physmotion.dynamics.finite_differences import finite_differences
+from physmotion.dynamics.finite_differences import MotionDerivatives, finite_differences
 
 NJ = skeleton.NUM_JOINTS
 NV = dynamics.NV
@@ -364,7 +364,8 @@ def test_root_residual_affine_reproduces_the_residual_and_has_the_analytic_force
     rng = np.random.default_rng(7)
     body = random_body(rng)
     state = random_state(rng, 20)
-    r0, jac = dynamics.root_residual_affine(*state, body, method=method)
+    motion = MotionDerivatives(*state, frames=torch.arange(20))
+    r0, jac = dynamics.root_residual_affine(motion, body, method=method)
     assert r0.shape == (20, 6) and jac.shape == (20, 6, 24)
     forces = _t(rng.normal(size=(20, 8, 3)) * 200.0)
     ref = dynamics.root_residual(*state, forces, body, method="rnea").wrench

@@ -4,14 +4,16 @@ Model: body 0 (pelvis) is the root with a free-floating 6-DoF joint; bodies 1..2
 their parents (physmotion.body.skeleton.PARENTS) on ball (spherical, 3-DoF) joints. Body ``j`` is
 rigidly attached to joint ``j`` (physmotion.body.mass.BodyParams). Everything is batched over the
 T frames at once (no loop over frames); ``rnea`` and the forward kinematics walk the tree
-level by level (all joints of one depth in one op), the fast ``root_residual`` path sums
-over ancestors with (24 x 24) matrix products. Public API:
+level by level (all joints of one depth in one op; the tree as arrays:
+physmotion.dynamics._tree), the fast ``root_residual`` path sums over ancestors with (24 x 24)
+matrix products (physmotion.dynamics.composite). Public API:
 
 * ``rnea``: generalised forces of eq. 2 (Featherstone's recursive Newton-Euler algorithm),
 * ``contact_jacobian_transpose``: J^T f of the 8 foot contact forces (eq. 3),
 * ``root_residual``: eq. 3's residual on the unactuated root, N and N m and per kg (by
   default through a fused C kernel with a hand-derived adjoint, physmotion.dynamics._kernel,
   when a C compiler is available; else in torch),
+* ``root_residual_affine``: that residual as ``r0 + J f``, affine in the contact forces,
 * ``validate_inputs``, ``kernel_available``, ``tune_malloc``; finite differences:
   physmotion.dynamics.finite_differences.
 
@@ -44,22 +46,21 @@ import ctypes.util
 from dataclasses import dataclass
 from typing import Literal
 
-import numpy as np
 import torch
 
 from physmotion.body import skeleton
 from physmotion.body.contacts import CONTACT_ANKLE, NUM_CONTACTS
 from physmotion.body.mass import BodyParams
-from physmotion.dynamics import _kernel
+from physmotion.dynamics import _kernel, composite
+from physmotion.dynamics import _tree as tree
+from physmotion.dynamics.finite_differences import MotionDerivatives
 from physmotion.dynamics.spatial import (
     Mat,
     Vec,
     add,
     cross,
-    matmul,
     matvec,
     matvec_t,
-    quat_to_matrix,
     scale,
     sub,
 )
@@ -70,53 +71,6 @@ GRAVITY = 9.81  # m/s^2, along world -z
 NUM_JOINTS = skeleton.NUM_JOINTS
 NV = 6 + 3 * (NUM_JOINTS - 1)  # 75 generalised velocity / force coordinates
 QUAT_NORM_TOL = 1e-3
-
-# --- the tree, precomputed once ---------------------------------------------------------------
-
-_PARENTS_NP = np.asarray(skeleton.PARENTS)
-_DEPTHS = skeleton.depths()
-if np.any(np.diff(_DEPTHS) < 0):  # pragma: no cover - the SMPL joint order is depth-sorted
-    raise RuntimeError("physmotion.dynamics.rnea needs the joints sorted by depth (SMPL order)")
-# Level k is the contiguous joint slice [start, stop): all joints at depth k.
-_LEVEL_SLICES: list[tuple[int, int]] = [(int(lv[0]), int(lv[-1]) + 1) for lv in skeleton.levels()]
-# For each level k >= 1, the parent of each of its joints as an index into level k - 1.
-_LEVEL_PARENT_LOCAL: list[Tensor] = [torch.zeros(0, dtype=torch.int64)] + [
-    torch.as_tensor(_PARENTS_NP[s:e] - _LEVEL_SLICES[k - 1][0], dtype=torch.int64)
-    for k, (s, e) in enumerate(_LEVEL_SLICES)
-    if k > 0
-]
-
-
-def _ancestor_matrix() -> np.ndarray:
-    """(24, 24) A[i, j] = 1 where body j is body i or one of its ancestors (the root too)."""
-    anc = np.zeros((NUM_JOINTS, NUM_JOINTS))
-    for i in range(NUM_JOINTS):
-        j = i
-        while j >= 0:
-            anc[i, j] = 1.0
-            j = int(_PARENTS_NP[j])
-    return anc
-
-
-_ANCESTORS_NP = _ancestor_matrix()
-_CONTACT_ANKLE_IDX = torch.as_tensor(CONTACT_ANKLE, dtype=torch.int64)
-_ANCESTORS_OF_PARENT_NP = np.zeros_like(_ANCESTORS_NP)  # row i: the ancestors of i's parent
-_ANCESTORS_OF_PARENT_NP[1:] = _ANCESTORS_NP[_PARENTS_NP[1:]]
-_CONSTANTS_NP = {
-    "anc": _ANCESTORS_NP,
-    "anc_par": _ANCESTORS_OF_PARENT_NP,
-    # (24, 8): body j is contact i's ankle or one of the ankle's ancestors
-    "chains": _ANCESTORS_NP[list(CONTACT_ANKLE)].T.copy(),
-}
-_CONST_CACHE: dict[tuple[str, torch.dtype], Tensor] = {}
-
-
-def _const(name: str, dtype: torch.dtype) -> Tensor:
-    key = (name, dtype)
-    if key not in _CONST_CACHE:
-        _CONST_CACHE[key] = torch.as_tensor(_CONSTANTS_NP[name], dtype=dtype)
-    return _CONST_CACHE[key]
-
 
 # --- input validation -------------------------------------------------------------------------
 
@@ -185,154 +139,6 @@ def validate_inputs(
             raise ValueError("body.mass must be positive for every body")
 
 
-# --- shared pieces ----------------------------------------------------------------------------
-
-# How a level reaches its parents' rows in the level above: every parent is the single root
-# ("broadcast": the (1, T) root components broadcast), the parents are the level above in
-# order ("identity"), or an index tensor for index_select / index_add.
-_BROADCAST, _IDENTITY = "broadcast", "identity"
-
-
-def _gather_plan(k: int) -> str | Tensor:
-    idx = _LEVEL_PARENT_LOCAL[k]
-    s, e = _LEVEL_SLICES[k - 1]
-    if e - s == 1:
-        return _BROADCAST
-    if len(idx) == e - s and bool((idx == torch.arange(e - s)).all()):
-        return _IDENTITY
-    return idx
-
-
-_GATHER: list[str | Tensor] = [_IDENTITY] + [_gather_plan(k) for k in range(1, len(_LEVEL_SLICES))]
-_LEVEL_SIZES = [e - s for s, e in _LEVEL_SLICES]
-
-
-def _gather(comps: tuple[Tensor, ...], plan: str | Tensor) -> tuple[Tensor, ...]:
-    """The parents' rows of per-level components, one row per child."""
-    if isinstance(plan, str):
-        return comps
-    return tuple(c.index_select(0, plan) for c in comps)
-
-
-def _scatter_add(
-    parent: tuple[Tensor, ...], child: tuple[Tensor, ...], plan: str | Tensor
-) -> tuple[Tensor, ...]:
-    """Add every child's row onto its parent's row (the transpose of ``_gather``)."""
-    if plan is _IDENTITY:
-        return tuple(p + c for p, c in zip(parent, child, strict=True))
-    if plan is _BROADCAST:
-        return tuple(p + c.sum(0, keepdim=True) for p, c in zip(parent, child, strict=True))
-    assert isinstance(plan, Tensor)
-    return tuple(p.index_add(0, plan, c) for p, c in zip(parent, child, strict=True))
-
-
-def _levels(comps: tuple[Tensor, ...]) -> list[tuple[Tensor, ...]]:
-    """Split (24, ...) per-body components into the tree levels (views)."""
-    split = [c.split(_LEVEL_SIZES, dim=0) for c in comps]
-    return [tuple(sp[k] for sp in split) for k in range(len(_LEVEL_SIZES))]
-
-
-@dataclass
-class _Prepared:
-    """Inputs as components (physmotion.dynamics.spatial), split into tree levels, frames last.
-
-    Per-body rows run over the 24 bodies (level 0 = the root). ``rot[k]`` holds the local
-    rotations r_j of level k's joints (``rot[0]`` is the root orientation R_0, (1, T)).
-    """
-
-    rot: list[Mat]
-    mass_all: Tensor  # (24, 1)
-    com_all: Vec  # (24, 1)
-    inertia_all: Mat  # (24, 1)
-    mass: list[Tensor]  # (n, 1)
-    com: list[Vec]  # (n, 1) centre of mass in the body frame
-    inertia: list[Mat]  # (n, 1) about the centre of mass, body frame
-    offsets: list[Vec]  # (n, 1) joint offset in the parent frame
-
-
-def _prepare(root_quat: Tensor, local_quat: Tensor, body: BodyParams) -> _Prepared:
-    dt = root_quat.dtype
-    quats = torch.cat((root_quat[:, None], local_quat), dim=1)  # (T, 24, 4)
-    rot = quat_to_matrix(*quats.permute(2, 1, 0).contiguous().unbind(0))
-    mass = body.mass.to(dt)[:, None]
-    com = body.com.to(dt).T[:, :, None].unbind(0)
-    inertia = body.inertia.to(dt).reshape(NUM_JOINTS, 9).T[:, :, None].unbind(0)
-    return _Prepared(
-        rot=_levels(rot),
-        mass_all=mass,
-        com_all=com,
-        inertia_all=inertia,
-        mass=[m[0] for m in _levels((mass,))],
-        com=_levels(com),
-        inertia=_levels(inertia),
-        offsets=_levels(body.offsets.to(dt).T[:, :, None].unbind(0)),
-    )
-
-
-def _angular_vecs(x: Tensor) -> Vec:
-    """Angular part of a (T, 75) generalised vector as (24, T) components: row 0 the root's
-    angular velocity (acceleration), rows 1..23 the ball joints'."""
-    t = x.shape[0]
-    return x[:, 3:].reshape(t, NUM_JOINTS, 3).permute(2, 1, 0).contiguous().unbind(0)
-
-
-def _linear_vec(x: Tensor) -> Vec:
-    """The root's linear part of a (T, 75) generalised vector, components (1, T)."""
-    return x[:, :3].T.contiguous()[:, None].unbind(0)
-
-
-def _to_generalised(root_force: Vec, angular: Vec) -> Tensor:
-    """(T, 75) from the root force (1, T) and (24, T) angular components (root torque first)."""
-    t = angular[0].shape[-1]
-    ang = torch.stack(angular).permute(2, 1, 0).reshape(t, 3 * NUM_JOINTS)
-    return torch.cat((torch.cat(root_force, dim=0).T, ang), dim=1)
-
-
-def _cat_levels(levels: list[tuple[Tensor, ...]]) -> tuple[Tensor, ...]:
-    return tuple(torch.cat(c, dim=0) for c in zip(*levels, strict=True))
-
-
-def _root_frame_kinematics(p: _Prepared, t: int) -> tuple[Mat, Vec]:
-    """Forward kinematics relative to the root frame, level by level.
-
-    Returns every body's orientation R_0^T R_j (identity for the root) and joint j's offset
-    from its parent in root coordinates, e_j = R_0^T R_parent o_j (zero for the root), as
-    (24, T) components. Joint positions relative to the root are tree sums of e.
-    """
-    dt = p.mass[0].dtype
-    eye = torch.eye(3, dtype=dt).reshape(9, 1, 1).expand(9, 1, t).unbind(0)
-    rot_levels: list[tuple[Tensor, ...]] = [eye]
-    e_levels: list[tuple[Tensor, ...]] = [tuple(torch.zeros(3, 1, t, dtype=dt).unbind(0))]
-    for k in range(1, len(_LEVEL_SLICES)):
-        r, o = p.rot[k], p.offsets[k]
-        if k == 1:  # children of the root: R_0^T R_j = r_j, offsets unrotated
-            rot_levels.append(r)
-            e_levels.append(tuple(c.expand(c.shape[0], t) for c in o))
-            continue
-        rp: Mat = _gather(rot_levels[k - 1], _GATHER[k])
-        rot_levels.append(matmul(rp, r))
-        e_levels.append(matvec(rp, o))
-    return _cat_levels(rot_levels), _cat_levels(e_levels)
-
-
-def _tree_sum(matrix: Tensor, x: Vec) -> Vec:
-    """``matrix @ x`` per component: sums over ancestors (or subtrees) along the body axis."""
-    return (matrix @ x[0], matrix @ x[1], matrix @ x[2])
-
-
-def _contact_points_root(rot: Mat, pos: Vec, contact_offsets: Tensor) -> Vec:
-    """Contact points relative to the root joint, root coordinates, components (8, T)."""
-    rot_a = tuple(c.index_select(0, _CONTACT_ANKLE_IDX) for c in rot)
-    pos_a = tuple(c.index_select(0, _CONTACT_ANKLE_IDX) for c in pos)
-    co = contact_offsets.to(pos[0].dtype).T[:, :, None].unbind(0)
-    return add(pos_a, matvec(rot_a, co))
-
-
-def _contact_forces_root(rot0: Mat, forces: Tensor) -> Vec:
-    """World contact forces (T, 8, 3) as root-frame components (8, T): R_0^T f."""
-    return matvec_t(rot0, forces.permute(2, 1, 0).contiguous().unbind(0))
-
-
 # --- Featherstone's RNEA ----------------------------------------------------------------------
 
 
@@ -385,10 +191,10 @@ def rnea(
     """
     if validate:
         validate_inputs(root_pos, root_quat, local_quat, body, v=v, a=a)
-    p = _prepare(root_quat, local_quat, body)
+    p = tree.prepare(root_quat, local_quat, body)
     # angular velocities / accelerations per level: the root's w_0, then qd_j of the joints
-    qd, qdd = _levels(_angular_vecs(v)), _levels(_angular_vecs(a))
-    vl0, acc0 = _linear_vec(v), _linear_vec(a)
+    qd, qdd = tree.levels(tree.angular_vecs(v)), tree.levels(tree.angular_vecs(a))
+    vl0, acc0 = tree.linear_vec(v), tree.linear_vec(a)
 
     # ---- forward pass (RBDA Table 5.1, first loop) -----------------------------------------
     # Level 0, the floating root: v_0 = S_0 qd_0 with S_0 = 1 (6x6, body coordinates) and
@@ -400,9 +206,9 @@ def rnea(
     n0, f0 = _body_force(p.mass[0], p.com[0], p.inertia[0], om0, vl0, al0, acc0)
     states = [om0 + vl0 + al0 + acc0]  # per level: (w, v, alpha, a) components
     forces = [n0 + f0]  # per level: (n, f) components
-    for k in range(1, len(_LEVEL_SLICES)):
+    for k in range(1, len(tree.LEVEL_SLICES)):
         r, o = p.rot[k], p.offsets[k]  # r_j (E_j = r_j^T), joint position in parent frame
-        par = _gather(states[k - 1], _GATHER[k])
+        par = tree.gather(states[k - 1], tree.GATHER[k])
         om_p, vl_p, al_p, acc_p = par[0:3], par[3:6], par[6:9], par[9:12]
         uj, udj = qd[k], qdd[k]
         # v_j = X_j v_parent + S_j qd_j, S_j = [1; 0] (ball joint, child frame), with the
@@ -419,18 +225,18 @@ def rnea(
         forces.append(nj + fj)
 
     # ---- backward pass (RBDA Table 5.1, second loop), deepest level first ------------------
-    torques: list[tuple[Tensor, ...]] = [()] * len(_LEVEL_SLICES)
-    for k in range(len(_LEVEL_SLICES) - 1, 0, -1):
+    torques: list[tuple[Tensor, ...]] = [()] * len(tree.LEVEL_SLICES)
+    for k in range(len(tree.LEVEL_SLICES) - 1, 0, -1):
         nk, fk = forces[k][0:3], forces[k][3:6]
         torques[k] = nk  # tau_j = S_j^T f_j: the angular part, child frame
         # f_parent += X_j^* f_j with X^* = [E^T  [o]x E^T; 0  E^T]:  [r n + o x r f; r f]
         r, o = p.rot[k], p.offsets[k]
         rf = matvec(r, fk)
         to_parent = add(matvec(r, nk), cross(o, rf)) + rf
-        forces[k - 1] = _scatter_add(forces[k - 1], to_parent, _GATHER[k])
+        forces[k - 1] = tree.scatter_add(forces[k - 1], to_parent, tree.GATHER[k])
     # tau_0 = S_0^T f_0 = f_0: the root wrench [n_0; f_0], reported as (force, torque)
     torques[0] = forces[0][0:3]
-    return _to_generalised(forces[0][3:6], _cat_levels(torques))
+    return tree.to_generalised(forces[0][3:6], tree.cat_levels(torques))
 
 
 # --- contact forces ---------------------------------------------------------------------------
@@ -465,16 +271,16 @@ def contact_jacobian_transpose(
         validate_inputs(root_pos, root_quat, local_quat, body, forces=forces)
     t = root_pos.shape[0]
     dt = root_pos.dtype
-    p = _prepare(root_quat, local_quat, body)
-    rot, e = _root_frame_kinematics(p, t)
-    pos = _tree_sum(_const("anc", dt), e)  # joint positions relative to the root
-    x = _contact_points_root(rot, pos, body.contact_offsets)
-    f = _contact_forces_root(p.rot[0], forces)
-    chains = _const("chains", dt)  # (24, 8): body j is contact i's ankle or above it
+    p = tree.prepare(root_quat, local_quat, body)
+    rot, e = tree.root_frame_kinematics(p, t)
+    pos = tree.tree_sum(tree.const("anc", dt), e)  # joint positions relative to the root
+    x = tree.contact_points_root(rot, pos, body.contact_offsets)
+    f = tree.contact_forces_root(p.rot[0], forces)
+    chains = tree.const("chains", dt)  # (24, 8): body j is contact i's ankle or above it
     # every body's sum_{i below j} (x_i - p_j) x f_i, then in the body's own frame
-    moment = sub(_tree_sum(chains, cross(x, f)), cross(pos, _tree_sum(chains, f)))
+    moment = sub(tree.tree_sum(chains, cross(x, f)), cross(pos, tree.tree_sum(chains, f)))
     tau = matvec_t(rot, moment)
-    return _to_generalised(tuple(c.sum(0, keepdim=True) for c in f), tau)
+    return tree.to_generalised(tuple(c.sum(0, keepdim=True) for c in f), tau)
 
 
 # --- the root residual of eq. 3 ---------------------------------------------------------------
@@ -501,76 +307,6 @@ class RootResidual:
         return self.wrench[:, 3:]
 
 
-def _total(x: Vec) -> Vec:
-    """Sum over the body axis, components (1, T)."""
-    return (x[0].sum(0, keepdim=True), x[1].sum(0, keepdim=True), x[2].sum(0, keepdim=True))
-
-
-def _root_wrench_composite(
-    root_quat: Tensor,
-    local_quat: Tensor,
-    v: Tensor,
-    a: Tensor,
-    forces: Tensor | None,
-    body: BodyParams,
-    gravity: float,
-) -> Tensor:
-    """Root row of the RNEA (minus J^T f) from the whole body's momentum rate, (T, 6).
-
-    The RNEA's backward pass adds every body's Newton-Euler wrench, transported to the
-    root, into the root row. So without a backward recursion, in root coordinates and about
-    the root joint: F = sum_k m_k (a_c,k - g) and
-    N = sum_k [I_k alpha_k + w_k x I_k w_k + c_k x m_k (a_c,k - g)], the rate of change of
-    the whole body's spatial momentum minus gravity. Velocities and accelerations are tree
-    sums over ancestors (a (24 x 24) matrix product each), with w_j = R_j qd_j (for the root
-    its own angular velocity): w_i = sum_j w_j, alpha_i = sum_j (w_par(j) x w_j + R_j qdd_j),
-    and joint origins accelerate as a_i = a_0 + sum_j (alpha_par x e_j + w_par x (w_par x e_j)).
-
-    Why this is the RNEA's root row: Featherstone's f_k = I_k a_k + v_k x* I_k v_k (gravity
-    as a base acceleration) is body k's rate of change of spatial momentum minus its weight,
-    and the backward pass sums X_0k^* f_k over all bodies into f_0; expressed at the root
-    that sum is exactly the F and N above (docs/dynamics.md).
-    """
-    t = v.shape[0]
-    dt = v.dtype
-    p = _prepare(root_quat, local_quat, body)
-    anc, anc_par = _const("anc", dt), _const("anc_par", dt)
-    rot, e = _root_frame_kinematics(p, t)  # R_0^T R_j and offsets e_j, (24, T) each
-    qd, qdd = _angular_vecs(v), _angular_vecs(a)  # row 0: the root's w_0, alpha_0
-    v0, a0 = _linear_vec(v), _linear_vec(a)
-    om0: Vec = v[:, 3:6].T.contiguous()[:, None].unbind(0)
-    acc0 = add(a0, cross(om0, v0))  # root classical acceleration: a_lin + w x v_lin
-    w = matvec(rot, qd)  # R_j qd_j in root coordinates (row 0: the root's own w_0)
-    wd = matvec(rot, qdd)
-    om, om_par = _tree_sum(anc, w), _tree_sum(anc_par, w)  # bodies', and their parents'
-    t_al = add(cross(om_par, w), wd)
-    al, al_par = _tree_sum(anc, t_al), _tree_sum(anc_par, t_al)
-    s_acc = add(cross(al_par, e), cross(om_par, cross(om_par, e)))
-    acc = add(_tree_sum(anc, s_acc), acc0)  # joint origins' classical accelerations
-    pos = _tree_sum(anc, e)  # joint positions relative to the root
-    d = matvec(rot, p.com_all)  # COM offsets in root coordinates
-    acc_c = add(acc, add(cross(al, d), cross(om, cross(om, d))))  # COM accelerations
-    com = add(pos, d)
-    # rotational part I_k alpha_k + w_k x I_k w_k, evaluated in body coordinates
-    wb, ab = matvec_t(rot, om), matvec_t(rot, al)
-    iw = matvec(p.inertia_all, wb)
-    nb = add(matvec(p.inertia_all, ab), cross(wb, iw))
-    m = p.mass_all
-    force = _total(scale(m, acc_c))
-    torque = _total(add(matvec(rot, nb), scale(m, cross(com, acc_c))))
-    first_moment = _total(scale(m, com))
-    r0 = p.rot[0]
-    g_r = (-gravity * r0[6], -gravity * r0[7], -gravity * r0[8])  # g in root coordinates
-    force = sub(force, scale(m.sum(), g_r))
-    torque = sub(torque, cross(first_moment, g_r))
-    if forces is not None:
-        x = _contact_points_root(rot, pos, body.contact_offsets)
-        f = _contact_forces_root(r0, forces)
-        force = sub(force, _total(f))
-        torque = sub(torque, _total(cross(x, f)))
-    return torch.cat(force + torque, dim=0).T
-
-
 def root_residual(
     root_pos: Tensor,
     root_quat: Tensor,
@@ -593,7 +329,7 @@ def root_residual(
       hand-derived adjoint, frame by frame; computes in float64, float32 inputs are cast);
       ``ValueError`` when it is unavailable (no C compiler, or ``PHYSMOTION_NO_KERNEL=1``);
     * ``"composite"``: torch, from the whole body's momentum rate without a backward
-      recursion (``_root_wrench_composite``);
+      recursion (physmotion.dynamics.composite);
     * ``"rnea"``: torch, the root rows of ``rnea - contact_jacobian_transpose``;
     * ``"auto"`` (default): ``"kernel"`` when ``kernel_available()``, else ``"composite"``.
 
@@ -618,7 +354,9 @@ def root_residual(
             body.mass, body.com, body.inertia, body.offsets, body.contact_offsets, gravity,
         )  # fmt: skip
     elif method == "composite":
-        wrench = _root_wrench_composite(root_quat, local_quat, v, a, forces, body, gravity)
+        wrench = composite.root_wrench_composite(
+            body, root_quat, local_quat, v, a, forces, gravity=gravity
+        )
     elif method == "rnea":
         tau = rnea(root_pos, root_quat, local_quat, v, a, body, gravity=gravity, validate=False)
         wrench = tau[:, :6]
@@ -633,17 +371,14 @@ def root_residual(
 
 
 def root_residual_affine(
-    root_pos: Tensor,
-    root_quat: Tensor,
-    local_quat: Tensor,
-    v: Tensor,
-    a: Tensor,
+    motion: MotionDerivatives,
     body: BodyParams,
     *,
     gravity: float = GRAVITY,
     method: Literal["auto", "kernel", "composite", "rnea"] = "auto",
 ) -> tuple[Tensor, Tensor]:
-    """``(r0, J)`` with ``root_residual(..., forces).wrench = r0 + J forces`` for one motion.
+    """``(r0, J)`` with ``root_residual(..., forces).wrench = r0 + J forces`` for one motion
+    (its states and derivatives, physmotion.dynamics.finite_differences).
 
     The root residual is affine in the contact forces (``tau - J^T f``, with J of the motion
     alone), so a fit that changes only the forces, or a solver for the best forces, needs
@@ -651,11 +386,12 @@ def root_residual_affine(
     frame's (8, 3) forces flattened point-major (exact; one forward and 6 backward passes of
     ``root_residual``, whose frames are independent). Detached; inputs are not validated.
     """
-    shape = (v.shape[0], NUM_CONTACTS, 3)
-    zero = torch.zeros(shape, dtype=v.dtype, device=v.device, requires_grad=True)
+    m = motion
+    shape = (m.v.shape[0], NUM_CONTACTS, 3)
+    zero = torch.zeros(shape, dtype=m.v.dtype, device=m.v.device, requires_grad=True)
     with torch.enable_grad():
         wrench = root_residual(
-            root_pos, root_quat, local_quat, v, a, zero, body,
+            m.root_pos, m.root_quat, m.local_quat, m.v, m.a, zero, body,
             gravity=gravity, method=method, validate=False,
         ).wrench  # fmt: skip
         rows = [
