@@ -1,5 +1,5 @@
-"""Physical-plausibility metrics and their evaluation (physmotion.evaluation.plausibility,
-.evaluation).
+"""Physical-plausibility metrics, force checks and their evaluation (physmotion.evaluation:
+plausibility, force_checks, estimation).
 
 References are independent of the code under test: statics (the feet carry m g, the centre of
 pressure sits under the centre of mass, from the mass model's own forward kinematics), free
@@ -19,6 +19,7 @@ import torch
 from physmotion.body import contacts, kinematics, skeleton
 from physmotion.body.rotations import quat_exp, quat_mul, quat_rotate
 from physmotion.evaluation import estimation as evaluation
+from physmotion.evaluation import force_checks as fc
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import METRIC_NAMES
 from physmotion.io.artifacts import Artifact, motion_datasets, write_artifact
@@ -102,7 +103,7 @@ def test_standing_still_best_forces_carry_the_weight_under_the_com(pose):
     assert (np.linalg.norm(f[..., :2], axis=-1) <= f[..., 2] + 1e-9).all()
     np.testing.assert_allclose(f[..., 2].sum(-1), _mass() * G, rtol=1e-9)
     np.testing.assert_allclose(f[..., :2].sum(1), 0.0, atol=1e-6)
-    cop = pl.center_of_pressure(f, pl.contact_points_from_motion(**m)[inner], 1.0)
+    cop = fc.center_of_pressure(f, pl.contact_points_from_motion(**m)[inner], 1.0)
     np.testing.assert_allclose(cop, _com(m)[inner, :2], atol=1e-9)
     assert pl.root_residual_N_per_kg(best.residual_per_kg) < 1e-8
 
@@ -233,22 +234,22 @@ def test_friction_and_cap_violations_of_hand_made_forces():
     f[1, 2] = [0.0, 30.0, 20.0]  # 10 N outside
     f[1, 3] = [0.0, 0.0, 800.0]  # 100 N over the cap
     f[1, 4] = [0.0, 0.0, -5.0]  # pulls
-    assert pl.normal_force_min_N(f) == pytest.approx(-5.0)
+    assert fc.normal_force_min_N(f) == pytest.approx(-5.0)
     # the pulling point is outside the cone too (0 - (-5) = 5 N)
-    assert pl.friction_violation_frac(f, mu=1.0, tol_N=1.0) == pytest.approx(3 / 16)
-    assert pl.friction_violation_frac(f, mu=1.0, tol_N=20.0) == pytest.approx(1 / 16)
-    assert pl.friction_violation_max_N(f, mu=1.0) == pytest.approx(100.0)
-    assert pl.friction_violation_max_N(f, mu=2.0) == pytest.approx(10.0)  # 200 - 2 * 100 = 0
-    assert pl.force_cap_violation_frac(f, weight, tol_N=1.0) == pytest.approx(1 / 16)
-    assert pl.force_cap_violation_max_N(f, weight) == pytest.approx(100.0)
+    assert fc.friction_violation_frac(f, mu=1.0, tol_N=1.0) == pytest.approx(3 / 16)
+    assert fc.friction_violation_frac(f, mu=1.0, tol_N=20.0) == pytest.approx(1 / 16)
+    assert fc.friction_violation_max_N(f, mu=1.0) == pytest.approx(100.0)
+    assert fc.friction_violation_max_N(f, mu=2.0) == pytest.approx(10.0)  # 200 - 2 * 100 = 0
+    assert fc.force_cap_violation_frac(f, weight, tol_N=1.0) == pytest.approx(1 / 16)
+    assert fc.force_cap_violation_max_N(f, weight) == pytest.approx(100.0)
     ok = np.zeros((3, 8, 3))
     ok[..., 2] = 10.0
     assert (
-        pl.friction_violation_max_N(ok) == 0.0 and pl.force_cap_violation_max_N(ok, weight) == 0.0
+        fc.friction_violation_max_N(ok) == 0.0 and fc.force_cap_violation_max_N(ok, weight) == 0.0
     )
     nan_frames = np.full((3, 8, 3), np.nan)
-    assert math.isnan(pl.normal_force_min_N(nan_frames))
-    assert math.isnan(pl.friction_violation_frac(nan_frames))
+    assert math.isnan(fc.normal_force_min_N(nan_frames))
+    assert math.isnan(fc.friction_violation_frac(nan_frames))
 
 
 def test_swing_load_fraction():
@@ -261,8 +262,8 @@ def test_swing_load_fraction():
     f[:, :4, 2] = 150.0  # load on the stance foot does not count
     f[:, 4:, 2] = 20.0  # 80 N on the right foot (10% bw)
     f[3, 5, 2] = -40.0  # pulling does not offset the load: max(f_z, 0)
-    np.testing.assert_array_equal(pl.swing_feet(lab), [[0, 0], [0, 0], [0, 1], [0, 1]])
-    assert pl.swing_load_frac_bw(f, lab, weight) == pytest.approx((0.1 + 60 / 800) / 4)
+    np.testing.assert_array_equal(fc.swing_feet(lab), [[0, 0], [0, 0], [0, 1], [0, 1]])
+    assert fc.swing_load_frac_bw(f, lab, weight) == pytest.approx((0.1 + 60 / 800) / 4)
 
 
 def _square_points(t: int) -> np.ndarray:
@@ -287,17 +288,19 @@ def test_cop_inside_and_outside_a_known_square():
     f[3, 1, 2], f[3, 4, 2] = 997.0, 3.0  # CoP at (1.006, 0): within the 1 cm margin
     f[4, :4, 2] = 10.0  # 40 N < 5% bw: not scored
     f[5, 2, 2], f[5, 3, 2] = 400.0, 400.0  # CoP at (0.5, 1): on the edge
-    cop = pl.center_of_pressure(f, pts, 0.05 * weight)
+    cop = fc.center_of_pressure(f, pts, 0.05 * weight)
     np.testing.assert_allclose(cop[0], [0.5, 0.5])
     np.testing.assert_allclose(cop[1], [1.5, 0.0])
     assert np.isnan(cop[4]).all()
-    inside = pl.cop_inside_support(f, pts, lab, weight)
+    inside = fc.cop_inside_support(f, pts, lab, weight)
     np.testing.assert_array_equal(inside[[0, 1, 2, 3, 5]], [1.0, 0.0, 0.0, 1.0, 1.0])
     assert np.isnan(inside[4])
-    assert pl.cop_inside_support_frac(f, pts, lab, weight) == pytest.approx(3 / 5)
+    assert fc.cop_inside_support_frac(inside) == pytest.approx(3 / 5)
     # frames without GT contact have no support at all; no scored frame at all is n/a
-    assert pl.cop_inside_support_frac(f[:1], pts[:1], np.zeros((1, 8), bool), weight) == 0.0
-    assert math.isnan(pl.cop_inside_support_frac(f[4:5], pts[4:5], lab[4:5], weight))
+    no_contact = fc.cop_inside_support(f[:1], pts[:1], np.zeros((1, 8), bool), weight)
+    assert fc.cop_inside_support_frac(no_contact) == 0.0
+    unloaded = fc.cop_inside_support(f[4:5], pts[4:5], lab[4:5], weight)
+    assert math.isnan(fc.cop_inside_support_frac(unloaded))
 
 
 def test_cop_support_is_the_whole_sole_of_a_foot_on_the_ground():
@@ -310,22 +313,22 @@ def test_cop_support_is_the_whole_sole_of_a_foot_on_the_ground():
     f = np.zeros((2, 8, 3))
     f[0, [0, 1], 2] = 500.0  # the CoP on the two corners the GT has lifted: still on the sole
     f[1, 4:, 2] = 250.0  # all load on the right foot, which is in swing
-    inside = pl.cop_inside_support(f, pts, lab, weight)
+    inside = fc.cop_inside_support(f, pts, lab, weight)
     np.testing.assert_array_equal(inside, [1.0, 0.0])
 
 
 def test_convex_hull_and_degenerate_support():
-    hull = pl.convex_hull_2d(np.array([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1], [1, 0]]))
+    hull = fc.convex_hull_2d(np.array([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1], [1, 0]]))
     assert len(hull) == 4
-    assert pl.distance_to_polygon(np.array([1.0, 1.0]), hull) == 0.0
-    assert pl.distance_to_polygon(np.array([3.0, 1.0]), hull) == pytest.approx(1.0)
-    assert pl.distance_to_polygon(np.array([3.0, 3.0]), hull) == pytest.approx(math.sqrt(2))
-    seg = pl.convex_hull_2d(np.array([[0, 0], [1, 0], [2, 0]]))  # collinear: a segment
+    assert fc.distance_to_polygon(np.array([1.0, 1.0]), hull) == 0.0
+    assert fc.distance_to_polygon(np.array([3.0, 1.0]), hull) == pytest.approx(1.0)
+    assert fc.distance_to_polygon(np.array([3.0, 3.0]), hull) == pytest.approx(math.sqrt(2))
+    seg = fc.convex_hull_2d(np.array([[0, 0], [1, 0], [2, 0]]))  # collinear: a segment
     assert len(seg) == 2
-    assert pl.distance_to_polygon(np.array([1.0, 0.5]), seg) == pytest.approx(0.5)
-    point = pl.convex_hull_2d(np.ones((3, 2)))  # three times the same point
-    assert len(point) == 1 and pl.distance_to_polygon(np.array([1.0, 0.0]), point) == 1.0
-    assert pl.distance_to_polygon(np.zeros(2), pl.convex_hull_2d(np.zeros((0, 2)))) == math.inf
+    assert fc.distance_to_polygon(np.array([1.0, 0.5]), seg) == pytest.approx(0.5)
+    point = fc.convex_hull_2d(np.ones((3, 2)))  # three times the same point
+    assert len(point) == 1 and fc.distance_to_polygon(np.array([1.0, 0.0]), point) == 1.0
+    assert fc.distance_to_polygon(np.zeros(2), fc.convex_hull_2d(np.zeros((0, 2)))) == math.inf
 
 
 # --- evaluation -------------------------------------------------------------------------------
@@ -485,8 +488,8 @@ def test_swing_uses_height_only_labels_so_a_rolling_stance_foot_is_not_in_swing(
     weight = 700.0
     forces[:, :4, 2] = weight / 4  # the rolling left foot carries the body
     forces[:, 4, 2] = 0.1 * weight  # and the swing foot a tenth of it
-    assert pl.swing_load_frac_bw(forces, ground, weight) == pytest.approx(0.1)
-    assert pl.swing_load_frac_bw(forces, labels, weight) == pytest.approx(1.1)
+    assert fc.swing_load_frac_bw(forces, ground, weight) == pytest.approx(0.1)
+    assert fc.swing_load_frac_bw(forces, labels, weight) == pytest.approx(1.1)
 
 
 def test_missing_stage_rows_name_the_chunk_and_stage():

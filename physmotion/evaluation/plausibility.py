@@ -13,9 +13,9 @@ scored on any motion-bearing stage and on the ground truth itself (docs/metrics.
   ground.
 * ``foot_skate_mm``: horizontal contact-point motion while the ground truth has the point in
   contact (``gt_contact_labels``).
-* force checks, for stages with estimated forces: ``normal_force_min_N``,
-  ``friction_violation_*``, ``force_cap_violation_*``, ``swing_load_frac_bw`` and
-  ``cop_inside_support_frac``.
+* force checks, for stages with estimated forces (physmotion.evaluation.force_checks):
+  ``normal_force_min_N``, ``friction_violation_*``, ``force_cap_violation_*``,
+  ``swing_load_frac_bw`` and ``cop_inside_support_frac``.
 
 Arrays are numpy float64 in SI units, world frame, z up, the ground the plane ``z = ground_z``
 (0 unless a dataset sets ``ground_offset_m``). Contact points and forces are (T, 8, 3) in the
@@ -36,7 +36,6 @@ from physmotion.body.contacts import (
     FRICTION_MU,
     NUM_CONTACTS,
     PYRAMID_EDGES,
-    per_foot,
     pyramid_edges,
 )
 from physmotion.body.kinematics import forward_kinematics
@@ -44,6 +43,17 @@ from physmotion.body.mass import BodyParams, body_params
 from physmotion.body.rotations import as_tensor, quat_normalize, quat_to_matrix
 from physmotion.dynamics import rnea as dynamics
 from physmotion.dynamics.finite_differences import Scheme, finite_differences
+from physmotion.evaluation.force_checks import (
+    VIOLATION_TOL_BW,
+    cop_inside_support,
+    cop_inside_support_frac,
+    force_cap_violation_frac,
+    force_cap_violation_max_N,
+    friction_violation_frac,
+    friction_violation_max_N,
+    normal_force_min_N,
+    swing_load_frac_bw,
+)
 
 GRAVITY = dynamics.GRAVITY
 
@@ -51,12 +61,6 @@ GRAVITY = dynamics.GRAVITY
 CONTACT_HEIGHT_M = 0.03
 CONTACT_SPEED_MPS = 0.2
 BEST_FORCES_MAX_HEIGHT_M = 0.1
-VIOLATION_TOL_BW = 1e-3
-"""Force violations smaller than this fraction of body weight (about 0.7 N) are not counted."""
-COP_MIN_LOAD_BW = 0.05
-"""The centre of pressure is scored at frames whose total normal force exceeds 5% bw."""
-COP_MARGIN_M = 0.01
-"""A centre of pressure this close to the support polygon counts as inside."""
 
 PLAUSIBILITY_NAMES: tuple[str, ...] = (
     "root_residual_N_per_kg",
@@ -222,37 +226,54 @@ def best_nonnegative_forces(
     rp, rq, lq = _motion_tensors(root_pos, root_quat, local_quat)
     bl = as_tensor(bone_lengths)
     body = body_params(bl)
-    mass = float(body.total_mass)
-    weight = mass * GRAVITY
+    weight = float(body.total_mass) * GRAVITY
     r0 = root_residual_per_kg(root_pos, root_quat, local_quat, bone_lengths, fps, body=body)
     joints, glob = forward_kinematics(rp, rq, lq, body.offsets)
     points = contacts.contact_points(joints, glob, bl).numpy()
-    rot0 = quat_to_matrix(rq).numpy()  # (T, 3, 3) root orientation R_0 in the world
-    arm = points - np.asarray(rp.numpy())[:, None]  # (T, 8, 3) x_i - p_0, world
     e = pyramid_edges(mu, edges)  # (K, 3)
     height = points[..., 2] - ground_z
     allowed = np.ones_like(height, dtype=bool) if max_height_m is None else height <= max_height_m
     allowed[[0, -1]] = False
-    # Columns per unit lambda (f = m g e_k at point i): (m g / m) [R^T e_k ; R^T (x_i x e_k)]
-    moment = np.cross(arm[:, :, None, :], e[None, None])  # (T, 8, K, 3)
-    col_f = np.einsum("tba,kb->tka", rot0, e) * GRAVITY  # (T, K, 3) R^T e_k, same for all i
-    col_m = np.einsum("tba,tikb->tika", rot0, moment) * GRAVITY  # (T, 8, K, 3)
-    a_all = np.concatenate(
-        [np.broadcast_to(col_f[:, None], col_m.shape), col_m], axis=-1
-    )  # (T, 8, K, 6)
-    lam = np.zeros((t, NUM_CONTACTS, len(e)))
-    for i in range(1, t - 1):
-        ok = np.flatnonzero(allowed[i])
-        if ok.size == 0:
-            continue
-        a = a_all[i, ok].reshape(-1, 6).T  # (6, n_ok * K)
-        x, _ = nnls(a, r0[i], maxiter=50 * a.shape[1])
-        lam[i, ok] = x.reshape(ok.size, len(e))
+    columns = _pyramid_columns(points, rp.numpy(), quat_to_matrix(rq).numpy(), e)
+    lam = _nnls_per_frame(columns, r0, allowed)
     forces[1:-1] = weight * np.einsum("tik,kc->tic", lam[1:-1], e)
     residual = root_residual_per_kg(
         root_pos, root_quat, local_quat, bone_lengths, fps, forces=np.nan_to_num(forces), body=body
     )
     return BestForces(forces, residual, allowed)
+
+
+def _pyramid_columns(
+    points: np.ndarray, root_pos: np.ndarray, rot0: np.ndarray, edges: np.ndarray
+) -> np.ndarray:
+    """(T, 8, K, 6) the root residual's change per kg per unit ``lambda_ik``.
+
+    A force f = m g e_k at point i changes the residual per kg by
+    -(m g / m) [R_0^T e_k ; R_0^T ((x_i - p_0) x e_k)] (the composite formula's contact
+    terms); the columns are that without the sign, so the residual with forces is
+    ``r0 - columns . lambda``. ``points`` (T, 8, 3) and ``root_pos`` (T, 3) world, ``rot0``
+    (T, 3, 3) the root orientation R_0, ``edges`` (K, 3) of ``pyramid_edges``.
+    """
+    arm = points - np.asarray(root_pos)[:, None]  # (T, 8, 3) x_i - p_0, world
+    moment = np.cross(arm[:, :, None, :], edges[None, None])  # (T, 8, K, 3)
+    col_f = np.einsum("tba,kb->tka", rot0, edges) * GRAVITY  # (T, K, 3) R^T e_k, same for all i
+    col_m = np.einsum("tba,tikb->tika", rot0, moment) * GRAVITY  # (T, 8, K, 3)
+    return np.concatenate([np.broadcast_to(col_f[:, None], col_m.shape), col_m], axis=-1)
+
+
+def _nnls_per_frame(columns: np.ndarray, r0: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """(T, 8, K) lambda >= 0 minimising ||r0_t - A_t lambda_t|| at every frame 1..T-2, with
+    A_t the ``columns`` (T, 8, K, 6) of the ``allowed`` (T, 8) points (the others 0)."""
+    t, n_points, k, _ = columns.shape
+    lam = np.zeros((t, n_points, k))
+    for i in range(1, t - 1):
+        ok = np.flatnonzero(allowed[i])
+        if ok.size == 0:
+            continue
+        a = columns[i, ok].reshape(-1, 6).T  # (6, n_ok * K)
+        x, _ = nnls(a, r0[i], maxiter=50 * a.shape[1])
+        lam[i, ok] = x.reshape(ok.size, k)
+    return lam
 
 
 # --- residual metrics -------------------------------------------------------------------------
@@ -366,186 +387,6 @@ def gt_contact_frac(labels: np.ndarray) -> float:
     return float(lab.mean()) if lab.size else float("nan")
 
 
-# --- force checks -----------------------------------------------------------------------------
-
-
-def _finite_forces(forces: np.ndarray, *others: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The frames of ``forces`` (T, 8, 3) without NaN, and the same frames of ``others``."""
-    f = np.asarray(forces, dtype=float)
-    keep = np.isfinite(f.reshape(f.shape[0], -1)).all(axis=1)
-    return (f[keep], *(np.asarray(o)[keep] for o in others))
-
-
-def normal_force_min_N(forces: np.ndarray) -> float:
-    """Smallest normal (vertical) force over all point-frames, N; must be >= 0."""
-    (f,) = _finite_forces(forces)
-    return float(f[..., 2].min()) if f.size else float("nan")
-
-
-def friction_excess_N(forces: np.ndarray, mu: float = FRICTION_MU) -> np.ndarray:
-    """(T, 8) ||f_t|| - mu f_n (N): positive outside the friction cone."""
-    f = np.asarray(forces, dtype=float)
-    return np.linalg.norm(f[..., :2], axis=-1) - mu * f[..., 2]
-
-
-def friction_violation_frac(
-    forces: np.ndarray, mu: float = FRICTION_MU, tol_N: float = 0.0
-) -> float:
-    """Fraction of the point-frames with ||f_t|| - mu f_n > ``tol_N``."""
-    (f,) = _finite_forces(forces)
-    return float((friction_excess_N(f, mu) > tol_N).mean()) if f.size else float("nan")
-
-
-def friction_violation_max_N(forces: np.ndarray, mu: float = FRICTION_MU) -> float:
-    """Largest ||f_t|| - mu f_n over the point-frames, N, or 0 if none is outside the cone."""
-    (f,) = _finite_forces(forces)
-    return float(max(friction_excess_N(f, mu).max(), 0.0)) if f.size else float("nan")
-
-
-def force_cap_violation_frac(forces: np.ndarray, body_weight_N: float, tol_N: float = 0.0) -> float:
-    """Fraction of the point-frames with ||f|| > m g + ``tol_N`` (the per-point cap)."""
-    (f,) = _finite_forces(forces)
-    if not f.size:
-        return float("nan")
-    return float((np.linalg.norm(f, axis=-1) - body_weight_N > tol_N).mean())
-
-
-def force_cap_violation_max_N(forces: np.ndarray, body_weight_N: float) -> float:
-    """Largest ||f|| - m g over the point-frames, N, or 0 if every force is under the cap."""
-    (f,) = _finite_forces(forces)
-    if not f.size:
-        return float("nan")
-    return float(max((np.linalg.norm(f, axis=-1) - body_weight_N).max(), 0.0))
-
-
-def swing_feet(labels: np.ndarray) -> np.ndarray:
-    """(T, 2) bool: foot (left, right) is in swing, none of its 4 points in GT contact."""
-    return ~per_foot(np.asarray(labels, dtype=bool)).any(axis=-1)
-
-
-def swing_load_frac_bw(forces: np.ndarray, labels: np.ndarray, body_weight_N: float) -> float:
-    """Mean over frames of the vertical load on feet the GT has in swing, in body weights.
-
-    Per frame: the sum of max(f_z, 0) over the 4 points of every foot in swing
-    (``swing_feet``), divided by m g; the mean over the frames with forces. Ideally 0.
-    """
-    f, lab = _finite_forces(forces, labels)
-    if not f.size:
-        return float("nan")
-    load = per_foot(np.maximum(f[..., 2], 0.0)).sum(-1)  # (T, 2) per foot
-    return float((load * swing_feet(lab)).sum(-1).mean() / body_weight_N)
-
-
-def center_of_pressure(forces: np.ndarray, points: np.ndarray, min_load_N: float) -> np.ndarray:
-    """(T, 2) centre of pressure: the mean of the points' xy weighted by max(f_z, 0).
-
-    NaN at frames whose total normal force is at most ``min_load_N`` (or has NaN).
-    """
-    f = np.asarray(forces, dtype=float)
-    p = np.asarray(points, dtype=float)
-    fz = np.maximum(f[..., 2], 0.0)
-    total = fz.sum(-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cop = (fz[..., None] * p[..., :2]).sum(1) / total[:, None]
-    cop[~(total > min_load_N)] = np.nan
-    return cop
-
-
-def convex_hull_2d(xy: np.ndarray) -> np.ndarray:
-    """Vertices (counter-clockwise) of the convex hull of (n, 2) points, collinear ones
-    dropped (Andrew's monotone chain); 1 or 2 rows for a point or a segment, 0 for none."""
-    pts = np.unique(np.asarray(xy, dtype=float).reshape(-1, 2), axis=0)
-    if len(pts) <= 2:
-        return pts
-
-    def turn(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    def chain(seq: np.ndarray) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
-        for p in seq:
-            while len(out) >= 2 and turn(out[-2], out[-1], p) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = chain(pts), chain(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    ab = b - a
-    s = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-30), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + s * ab)))
-
-
-def distance_to_polygon(p: np.ndarray, hull: np.ndarray) -> float:
-    """Distance from the 2D point ``p`` to the convex polygon ``hull`` (0 inside; inf when
-    the polygon is empty). ``hull``: vertices counter-clockwise (``convex_hull_2d``)."""
-    n = len(hull)
-    if n == 0:
-        return float("inf")
-    if n == 1:
-        return float(np.linalg.norm(p - hull[0]))
-    if n >= 3:
-        edge = np.roll(hull, -1, axis=0) - hull
-        rel = p - hull
-        if (edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0] >= 0).all():
-            return 0.0
-    return min(_segment_distance(p, hull[k], hull[(k + 1) % n]) for k in range(n))
-
-
-def cop_inside_support(
-    forces: np.ndarray,
-    points: np.ndarray,
-    labels: np.ndarray,
-    body_weight_N: float,
-    *,
-    min_load_bw: float = COP_MIN_LOAD_BW,
-    margin_m: float = COP_MARGIN_M,
-) -> np.ndarray:
-    """(T,) per frame: 1.0 if the centre of pressure lies in the support polygon, 0.0 if not,
-    NaN where the frame is not scored (total normal force <= ``min_load_bw`` body weights).
-
-    The support polygon is the convex hull of the soles of the feet that the ground truth
-    has on the ground: all 4 xy ``points`` (the estimate's own contact points, where the forces
-    act) of every foot with at least one point in GT contact (``labels``, e.g.
-    ``gt_ground_labels``; a foot is in support unless it is in swing, ``swing_feet``). The
-    labels come from the ground truth, independent of the forces; the positions from the
-    estimate, so the check is not confused by a global position error. The whole sole counts
-    because the foot box's corners are not the foot's true outline: a standing ground truth
-    often has its box's toe corners a few cm up while its toes are on the floor. A frame
-    without GT contact has no support (outside). Inside means within ``margin_m`` of the
-    polygon.
-    """
-    cop = center_of_pressure(forces, points, min_load_bw * body_weight_N)
-    p = np.asarray(points, dtype=float)
-    lab = np.repeat(~swing_feet(labels), 4, axis=1)
-    out = np.full(cop.shape[0], np.nan)
-    for t in np.flatnonzero(np.isfinite(cop).all(-1)):
-        hull = convex_hull_2d(p[t, lab[t], :2])
-        out[t] = float(distance_to_polygon(cop[t], hull) <= margin_m)
-    return out
-
-
-def cop_inside_support_frac(
-    forces: np.ndarray,
-    points: np.ndarray,
-    labels: np.ndarray,
-    body_weight_N: float,
-    *,
-    min_load_bw: float = COP_MIN_LOAD_BW,
-    margin_m: float = COP_MARGIN_M,
-) -> float:
-    """Fraction of the scored frames (``cop_inside_support``) with the centre of pressure
-    inside the support polygon; NaN if no frame carries more than ``min_load_bw``."""
-    inside = cop_inside_support(
-        forces, points, labels, body_weight_N, min_load_bw=min_load_bw, margin_m=margin_m
-    )
-    scored = inside[np.isfinite(inside)]
-    return float(scored.mean()) if scored.size else float("nan")
-
-
 # --- everything at once -----------------------------------------------------------------------
 
 
@@ -609,7 +450,6 @@ def plausibility_metrics(
     )
     if score_cop:
         inside = cop_inside_support(forces, points, swing_labels, weight)
-        scored = inside[np.isfinite(inside)]
-        out["cop_inside_support_frac"] = float(scored.mean()) if scored.size else nan
-        out["cop_frames"] = float(scored.size)
+        out["cop_inside_support_frac"] = cop_inside_support_frac(inside)
+        out["cop_frames"] = float(np.isfinite(inside).sum())
     return out
