@@ -260,19 +260,10 @@ def solve_root_translation(
     x = np.asarray(joints_cam, dtype=np.float64)
     c = np.asarray(confidence, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
-    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     w = np.where((c >= min_confidence) & np.isfinite(uv).all(-1) & np.isfinite(x).all(-1), c, 0.0)
     uv = np.nan_to_num(uv)
     x = np.nan_to_num(x)
-    du, dv = uv[..., 0] - cx, uv[..., 1] - cy  # (T, K)
-    zero, one = np.zeros_like(du), np.ones_like(du)
-    # A (T, K, 2, 3), b (T, K, 2): two equations per keypoint.
-    a_mat = np.stack(
-        [np.stack([fx * one, s * one, -du], -1), np.stack([zero, fy * one, -dv], -1)], -2
-    )
-    b_vec = np.stack(
-        [du * x[..., 2] - fx * x[..., 0] - s * x[..., 1], dv * x[..., 2] - fy * x[..., 1]], -1
-    )
+    a_mat, b_vec = _reprojection_equations(uv, x, K)
     valid = (w > 0).sum(axis=1) >= min_keypoints
     eq_w = w
     t_c = np.zeros((uv.shape[0], 3))
@@ -297,18 +288,40 @@ def solve_root_translation(
         normal = np.where(valid[:, None, None], normal, np.eye(3))
         t_c = np.linalg.solve(normal, rhs[..., None])[..., 0]
     if not valid.all():
-        bad = np.flatnonzero(~valid)
-        log.warning(
-            "root translation: %d of %d frames have fewer than %d confident keypoints (or a "
-            "degenerate system); interpolated from neighbours (frames %s%s)",
-            bad.size,
-            valid.size,
-            min_keypoints,
-            ", ".join(map(str, bad[:10])),
-            ", ..." if bad.size > 10 else "",
-        )
+        _warn_invalid_root_frames(log, valid, min_keypoints)
     t_c = np.stack([_interpolate_invalid(t_c[:, i], valid, None, log) for i in range(3)], -1)
     return t_c, valid
+
+
+def _reprojection_equations(
+    uv: np.ndarray, x: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``solve_root_translation``'s linear system: A (T, K, 2, 3) and b (T, K, 2), two
+    equations ``A t_c = b`` per keypoint from pixels ``uv`` (T, K, 2) and root-relative
+    camera-frame joints ``x`` (T, K, 3) (both finite) under the intrinsics ``K``."""
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    du, dv = uv[..., 0] - cx, uv[..., 1] - cy  # (T, K)
+    zero, one = np.zeros_like(du), np.ones_like(du)
+    a_mat = np.stack(
+        [np.stack([fx * one, s * one, -du], -1), np.stack([zero, fy * one, -dv], -1)], -2
+    )
+    b_vec = np.stack(
+        [du * x[..., 2] - fx * x[..., 0] - s * x[..., 1], dv * x[..., 2] - fy * x[..., 1]], -1
+    )
+    return a_mat, b_vec
+
+
+def _warn_invalid_root_frames(log: logging.Logger, valid: np.ndarray, min_keypoints: int) -> None:
+    bad = np.flatnonzero(~valid)
+    log.warning(
+        "root translation: %d of %d frames have fewer than %d confident keypoints (or a "
+        "degenerate system); interpolated from neighbours (frames %s%s)",
+        bad.size,
+        valid.size,
+        min_keypoints,
+        ", ".join(map(str, bad[:10])),
+        ", ..." if bad.size > 10 else "",
+    )
 
 
 def _interpolate_invalid(
@@ -371,17 +384,8 @@ def ik_from_keypoints(
     conf = np.asarray(confidence, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(3)
+    _check_keypoints(kp2d, kp3d, conf)
     n = kp3d.shape[0]
-    expect = {
-        "keypoints2d": (kp2d, (n, 24, 2)),
-        "keypoints3d": (kp3d, (n, 24, 3)),
-        "confidence": (conf, (n, 24)),
-    }
-    for name, (arr, shape) in expect.items():
-        if arr.shape != shape:
-            raise InputError(f"{name}: expected shape {shape}, got {arr.shape}")
-    if not np.isfinite(kp3d).all():
-        raise InputError("keypoints3d: contains NaN or inf (the IK needs every 3D keypoint)")
 
     rel_world = (kp3d - kp3d[:, :1]) @ R  # rows: R^T p
     bone_lengths, scale = estimate_bone_lengths(
@@ -413,6 +417,21 @@ def ik_from_keypoints(
         "root_cam": root_cam,
         "root_valid": valid,
     }
+
+
+def _check_keypoints(kp2d: np.ndarray, kp3d: np.ndarray, conf: np.ndarray) -> None:
+    """InputError unless the shapes are (T, 24, 2), (T, 24, 3), (T, 24) and the 3D finite."""
+    n = kp3d.shape[0]
+    expect = {
+        "keypoints2d": (kp2d, (n, 24, 2)),
+        "keypoints3d": (kp3d, (n, 24, 3)),
+        "confidence": (conf, (n, 24)),
+    }
+    for name, (arr, shape) in expect.items():
+        if arr.shape != shape:
+            raise InputError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.isfinite(kp3d).all():
+        raise InputError("keypoints3d: contains NaN or inf (the IK needs every 3D keypoint)")
 
 
 def ik_from_trajectory(
