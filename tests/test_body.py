@@ -13,15 +13,19 @@ from physmotion.body import contacts, skeleton
 from physmotion.body.contacts import contact_points_world
 from physmotion.body.kinematics import forward_kinematics, rest_offsets
 from physmotion.body.mass import (
-    DE_LEVA_FRACTIONS,
+    COM_LINES,
     PRIMITIVE_BODY,
     PRIMITIVE_KINDS,
     THIGH_RADIUS,
+    BodyParams,
     Primitives,
     body_params,
     body_params_from_beta,
     body_primitives,
+    center_of_mass,
     combine_primitives,
+    joint_com_fractions,
+    joints_center_of_mass,
     primitive_inertia,
 )
 from physmotion.body.shape import ShapeSpace, fit_shape_space
@@ -32,6 +36,17 @@ TEMPLATE = torch.as_tensor(skeleton.TEMPLATE_BONE_LENGTHS, dtype=torch.float64)
 LIMB_BODIES = (1, 2, 4, 5, 16, 17, 18, 19)  # thighs, shanks, upper arms, forearms: cylinders
 MIRROR = list(skeleton.MIRROR)
 REFLECT = np.diag([-1.0, 1.0, 1.0])
+DE_LEVA_FRACTIONS = {
+    "head_neck": 0.0694,
+    "trunk": 0.4346,
+    "thigh": 0.1416,
+    "shank": 0.0433,
+    "foot": 0.0137,
+    "upper_arm": 0.0271,
+    "forearm": 0.0162,
+    "hand": 0.0061,
+}
+"""de Leva (1996), male segment mass fractions of total body mass (per side for limbs)."""
 
 
 @pytest.fixture(scope="module")
@@ -383,3 +398,94 @@ def test_batched_and_float32(mean_bone_lengths):
     torch.testing.assert_close(
         single.inertia.double(), body_params(TEMPLATE).inertia, rtol=1e-5, atol=1e-7
     )
+
+
+# --- the whole body's centre of mass ----------------------------------------------------------
+
+
+def _rest_joints(bl: torch.Tensor) -> np.ndarray:
+    """(24, 3) rest-pose joint positions, pelvis at 0, summed along the tree by hand."""
+    off = skeleton.rest_offsets(bl.numpy())
+    pos = np.zeros((24, 3))
+    for j in range(1, 24):
+        pos[j] = pos[skeleton.PARENTS[j]] + off[j]
+    return pos
+
+
+def _posed(params: BodyParams, t: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    quats = Rotation.random(t * 24, random_state=seed).as_quat()  # x, y, z, w
+    wxyz = torch.as_tensor(np.roll(quats, 1, axis=-1).reshape(t, 24, 4))
+    root = torch.as_tensor(np.random.default_rng(seed).normal(size=(t, 3)))
+    return forward_kinematics(root, wxyz[:, 0], wxyz[:, 1:], params.offsets)
+
+
+def test_center_of_mass_is_the_primitives_masses_at_their_centres_summed_by_hand():
+    bl = TEMPLATE.clone()
+    bl[2] = 0.2  # a longer spine1 bone (pelvis -> spine1) than the template
+    params = body_params(bl)
+    pos = _rest_joints(bl)
+    prims = body_primitives(bl)
+    mass, centre, _ = prims.mass_properties()
+    world = pos[list(prims.body)] + centre.numpy()  # rest pose: body frames are world axes
+    expected = (mass.numpy()[:, None] * world).sum(0) / mass.sum().item()
+    # a rigid motion of the whole body (root rotation q, translation t) moves it rigidly
+    q = Rotation.from_rotvec([0.3, -1.1, 0.7])
+    t = np.array([1.0, -2.0, 0.5])
+    wxyz = np.roll(q.as_quat(), 1)
+    root_quat = torch.as_tensor(np.stack([[1.0, 0, 0, 0], wxyz]))
+    local = torch.zeros(2, 23, 4, dtype=torch.float64)
+    local[..., 0] = 1.0
+    root_pos = torch.as_tensor(np.stack([np.zeros(3), t]))
+    joints, glob = forward_kinematics(root_pos, root_quat, local, params.offsets)
+    com = center_of_mass(joints, glob, params).numpy()
+    np.testing.assert_allclose(com[0], expected, atol=1e-12)
+    np.testing.assert_allclose(com[1], t + q.apply(expected), atol=1e-12)
+    # the whole body's centre lies between the knees and the neck, on the midline
+    assert abs(expected[0]) < 1e-12 and pos[4, 2] < expected[2] < pos[12, 2]
+
+
+def test_joints_only_form_is_exact_for_centres_on_the_lines_in_any_pose():
+    rng = np.random.default_rng(3)
+    real = body_params(TEMPLATE)
+    s = rng.uniform(-0.2, 1.2, 24)
+    com = torch.zeros(24, 3, dtype=torch.float64)
+    for j, (a, b) in enumerate(COM_LINES):
+        if a == j:  # on the bone to the child b, rigidly in body j's frame
+            com[j] = s[j] * real.offsets[b]
+        else:  # a leaf: its centre at the joint itself (s = 1)
+            s[j] = 1.0
+    params = BodyParams(
+        offsets=real.offsets,
+        bone_lengths=real.bone_lengths,
+        mass=torch.as_tensor(rng.uniform(0.5, 10.0, 24)),
+        com=com,
+        inertia=real.inertia,
+        contact_offsets=real.contact_offsets,
+    )
+    np.testing.assert_allclose(joint_com_fractions(params).numpy(), s, atol=1e-12)
+    joints, glob = _posed(params, 6, seed=5)
+    full = center_of_mass(joints, glob, params).numpy()
+    np.testing.assert_allclose(joints_center_of_mass(joints.numpy(), params), full, atol=1e-12)
+
+
+def test_joints_only_form_of_the_real_model_and_its_unseen_joints():
+    params = body_params(TEMPLATE)
+    joints, glob = _posed(params, 4, seed=6)
+    full = center_of_mass(joints, glob, params).numpy()
+    approx = joints_center_of_mass(joints.numpy(), params)
+    assert np.linalg.norm(approx - full, axis=-1).max() < 0.02  # the offsets across the lines
+    # limbs are cylinders centred on their bone; the lines are the ones the docs name
+    lines = dict(enumerate(COM_LINES))
+    assert lines[0] == (0, 3) and lines[9] == (9, 12) and lines[15] == (12, 15)
+    np.testing.assert_allclose(joint_com_fractions(params).numpy()[list(LIMB_BODIES)], 0.5)
+    # an unseen joint drops the bodies on its lines: the same as those bodies weighing nothing
+    seen = np.ones((4, 24), bool)
+    # left wrist: the forearm (18 -> 20), the palm (20 -> 22) and the fingers (20 -> 22) go
+    seen[1, 20] = False
+    seen[2] = False
+    got = joints_center_of_mass(joints.numpy(), params, seen)
+    np.testing.assert_allclose(got[[0, 3]], approx[[0, 3]], atol=1e-12)
+    assert np.isnan(got[2]).all()
+    light = BodyParams(**{**vars(params), "mass": params.mass.clone()})
+    light.mass[[18, 20, 22]] = 0.0
+    np.testing.assert_allclose(got[1], joints_center_of_mass(joints.numpy()[1:2], light)[0])

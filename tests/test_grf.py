@@ -18,67 +18,16 @@ import yaml
 from conftest import REPO
 
 from physmotion.body import contacts, kinematics, skeleton
+from physmotion.body.mass import body_params
 from physmotion.evaluation import force_plates as grf
-from physmotion.io.artifacts import motion_datasets, write_artifact
+from physmotion.io.artifacts import Artifact, motion_datasets, write_artifact
 from physmotion.report.plots import save_figure
 
 FPS = 50.0
 G = grf.GRAVITY
 J = {n: i for i, n in enumerate(skeleton.JOINT_NAMES)}
 
-# Dempster via Winter (2009), Table 4.1, typed from the book: mass fraction, COM from the
-# proximal end.
-WINTER = {
-    "head_neck": (0.081, 1.000),
-    "trunk": (0.497, 0.50),
-    "upper_arm": (0.028, 0.436),
-    "forearm": (0.016, 0.430),
-    "hand": (0.006, 0.506),
-    "thigh": (0.100, 0.433),
-    "shank": (0.0465, 0.433),
-    "foot": (0.0145, 0.50),
-}
-
-
-# --- segment table, centre of mass ------------------------------------------------------------
-
-
-def test_segment_table_is_winters_and_sums_to_one():
-    assert sum(s.mass_fraction for s in grf.SEGMENTS) == pytest.approx(1.0, abs=1e-12)
-    assert grf.segment_matrix().sum() == pytest.approx(1.0, abs=1e-12)
-    names = {s.name for s in grf.SEGMENTS}
-    assert len(names) == len(grf.SEGMENTS) == 14
-    for s in grf.SEGMENTS:
-        key = s.name.removeprefix("left_").removeprefix("right_")
-        assert (s.mass_fraction, s.com_fraction) == WINTER[key], s.name
-    # every joint but the spine, collars and pelvis carries weight, and the neck (the head
-    # and neck's COM is at its distal end, the head joint); all weights non-negative
-    w = grf.segment_matrix()
-    assert (w >= 0).all()
-    unused = {"pelvis", "spine1", "spine2", "spine3", "left_collar", "right_collar", "neck"}
-    assert {skeleton.JOINT_NAMES[i] for i in np.flatnonzero(w == 0)} == unused
-
-
-def test_com_of_a_leg_by_hand():
-    # everything at the origin but the left leg, straight down: knee at -0.4, ankle and ball
-    # of the foot at -0.8 (z). Thigh COM -0.433*0.4, shank -0.4 - 0.433*0.4, foot -0.8.
-    joints = np.zeros((1, 24, 3))
-    joints[0, J["left_knee"], 2] = -0.4
-    joints[0, J["left_ankle"], 2] = -0.8
-    joints[0, J["left_foot"], 2] = -0.8
-    expected = 0.100 * (-0.1732) + 0.0465 * (-0.5732) + 0.0145 * (-0.8)
-    com = grf.center_of_mass(joints)
-    assert com[0, 2] == pytest.approx(expected, abs=1e-12)  # -0.0555738
-    assert com[0, :2] == pytest.approx([0.0, 0.0])
-
-
-def test_com_of_head_and_hand_by_hand():
-    joints = np.zeros((2, 24, 3))
-    joints[0, J["head"]] = [0.0, 0.0, 1.0]  # head-neck COM at the head joint (ear canal)
-    joints[1, J["left_hand"]] = [1.0, 0.0, 0.0]  # hand COM 0.506 of the way wrist -> hand
-    com = grf.center_of_mass(joints)
-    assert com[0] == pytest.approx([0.0, 0.0, 0.081])
-    assert com[1] == pytest.approx([0.006 * 0.506, 0.0, 0.0])
+# --- centre of mass ---------------------------------------------------------------------------
 
 
 def _standing(frames: int, shift=(0.3, -0.2)) -> dict[str, np.ndarray]:
@@ -101,48 +50,50 @@ def _standing(frames: int, shift=(0.3, -0.2)) -> dict[str, np.ndarray]:
     }
 
 
-def test_com_of_a_symmetric_pose_is_on_the_midline_and_translates():
+def test_com_of_an_artifact_is_the_body_models_and_on_the_midline(tmp_path):
     motion = _standing(3)
-    com = grf.center_of_mass(motion["joints"])
+    path = tmp_path / "ingest.h5"
+    write_artifact(path, "ingest", FPS, motion_datasets(motion))
+    com = grf.center_of_mass(Artifact(path))
     # the rest pose is left/right symmetric about x = shift: the COM is on the midline,
-    # between the hips and the shoulders in height
-    assert com[:, 0] == pytest.approx(0.3, abs=1e-12)
+    # between the knees and the neck in height
+    assert com[:, 0] == pytest.approx(0.3, abs=1e-6)
     j = motion["joints"][0]
     assert j[J["left_knee"], 2] < com[0, 2] < j[J["neck"], 2]
-    moved = grf.center_of_mass(motion["joints"] + [1.0, 2.0, 3.0])
-    assert moved - com == pytest.approx(np.tile([1.0, 2.0, 3.0], (3, 1)))
+    # the body model's own: every body's mass at its centre, summed by hand (float32 artifact)
+    body = body_params(torch.as_tensor(motion["bone_lengths"]))
+    rest = j + body.com.numpy()  # rest pose: every body frame has the world's axes
+    expected = (body.mass.numpy()[:, None] * rest).sum(0) / body.mass.sum().item()
+    assert com[0] == pytest.approx(expected, abs=1e-5)
 
 
 # --- plate mass, acceleration -----------------------------------------------------------------
 
 
 def _cubic_com(frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 24, 3) joints all at a COM whose height is a cubic in time, and its exact vertical
+    """(T, 3) a centre of mass whose height is a cubic in time, and its exact vertical
     acceleration (central second differences are exact for cubics)."""
     t = np.arange(frames) / FPS
     z = 1.0 + 0.3 * t - 0.8 * t**2 + 0.5 * t**3
-    joints = np.zeros((frames, 24, 3))
-    joints[..., 2] = z[:, None]
-    joints[..., 0] = 0.4 * t[:, None]
-    return joints, -1.6 + 3.0 * t
+    return np.stack([0.4 * t, np.zeros(frames), z], axis=-1), -1.6 + 3.0 * t
 
 
 def test_com_acceleration_is_exact_for_a_cubic_with_nan_ends():
-    joints, acc = _cubic_com(40)
-    a = grf.com_acceleration(grf.center_of_mass(joints), FPS)
+    com, acc = _cubic_com(40)
+    a = grf.com_acceleration(com, FPS)
     assert np.isnan(a[[0, -1]]).all()
     assert a[1:-1, 2] == pytest.approx(acc[1:-1], abs=1e-8)
     assert a[1:-1, 0] == pytest.approx(0.0, abs=1e-8)
     # a low-pass keeps a slow cubic (up to its edge handling)
-    lp = grf.com_acceleration(grf.center_of_mass(joints), FPS, 6.0)
+    lp = grf.com_acceleration(com, FPS, 6.0)
     assert lp[10:-10, 2] == pytest.approx(acc[10:-10], abs=0.05)
 
 
 def test_plate_mass_is_recovered_exactly():
-    joints, acc = _cubic_com(60)
+    com, acc = _cubic_com(60)
     mass = 83.7
     force = mass * (G + acc)
-    a = grf.com_acceleration(grf.center_of_mass(joints), FPS)[:, 2]
+    a = grf.com_acceleration(com, FPS)[:, 2]
     valid = np.isfinite(a)
     assert grf.plate_mass_kg(force, a, valid) == pytest.approx(mass, rel=1e-10)
     # frames outside `valid` do not count, whatever they hold
@@ -213,16 +164,16 @@ def test_baseline_split_by_hand():
 
 def test_baseline_total_is_g_plus_a_and_zero_in_free_fall():
     frames = 30
-    joints, acc = _cubic_com(frames)
+    com, acc = _cubic_com(frames)
     pts = _feet_points([0.0, -0.1], [0.2, -0.1], frames)
     both = np.ones((frames, 2), bool)
-    base = grf.kinematic_baseline(joints, pts, both, FPS)
+    base = grf.kinematic_baseline(com, pts, both, FPS)
     assert base[1:-1].sum(axis=1) == pytest.approx(1.0 + acc[1:-1] / G, abs=1e-8)
     assert np.isnan(base[[0, -1]]).all()
     # ballistic: z = z0 + v t - g t^2 / 2 -> no force, even with the feet "in contact"
     t = np.arange(frames) / FPS
-    fall = np.zeros((frames, 24, 3))
-    fall[..., 2] = (1.0 + 1.5 * t - 0.5 * G * t**2)[:, None]
+    fall = np.zeros((frames, 3))
+    fall[:, 2] = 1.0 + 1.5 * t - 0.5 * G * t**2
     free = grf.kinematic_baseline(fall, pts, both, FPS)
     assert free[1:-1] == pytest.approx(0.0, abs=1e-8)
 

@@ -42,7 +42,7 @@ from physmotion.body import contacts, skeleton
 # Re-exported: physmotion.fitting.physfit imports it from here (new code: physmotion.body.contacts).
 from physmotion.body.contacts import contact_points_world  # noqa: F401
 from physmotion.body.kinematics import rest_offsets
-from physmotion.body.rotations import Tensor
+from physmotion.body.rotations import Tensor, quat_rotate
 
 DENSITY = 1000.0
 """kg/m^3, supplementary B."""
@@ -270,19 +270,8 @@ SEGMENTS: dict[str, tuple[int, ...]] = {
     "forearm": (_J["left_elbow"], _J["right_elbow"]),
     "hand": (_J["left_wrist"], _J["right_wrist"], _J["left_hand"], _J["right_hand"]),
 }
-"""Anthropometric segments (de Leva 1996) as groups of bodies; bilateral ones hold both sides."""
-
-DE_LEVA_FRACTIONS: dict[str, float] = {
-    "head_neck": 0.0694,
-    "trunk": 0.4346,
-    "thigh": 0.1416,
-    "shank": 0.0433,
-    "foot": 0.0137,
-    "upper_arm": 0.0271,
-    "forearm": 0.0162,
-    "hand": 0.0061,
-}
-"""de Leva (1996) male segment mass fractions of total body mass, per side for limbs."""
+"""Anthropometric segments (de Leva 1996) as groups of bodies; bilateral ones hold both sides
+(``BodyParams.segment_fractions``; docs/body-model.md compares them with de Leva's)."""
 
 
 @dataclass
@@ -320,7 +309,7 @@ class BodyParams:
         return out
 
     def segment_fractions(self) -> dict[str, Tensor]:
-        """``segment_masses`` as fractions of the total mass (compare DE_LEVA_FRACTIONS)."""
+        """``segment_masses`` as fractions of the total mass (docs/body-model.md)."""
         total = self.total_mass
         return {k: v / total for k, v in self.segment_masses().items()}
 
@@ -442,3 +431,70 @@ def body_params_from_beta(shape_space, beta: Tensor, density: float = DENSITY) -
     """``body_params`` of the bone lengths ``shape_space.bone_lengths(beta)``
     (physmotion.body.shape)."""
     return body_params(shape_space.bone_lengths(beta), density)
+
+
+# --- the whole body's centre of mass ----------------------------------------------------------
+
+
+def center_of_mass(joints: Tensor, global_quat: Tensor, body: BodyParams) -> Tensor:
+    """(T, 3) whole-body centre of mass of the posed body model: ``sum_j m_j (p_j + R_j c_j) /
+    sum_j m_j`` with body j's mass m_j and centre of mass c_j (its frame), at joint p_j
+    (``joints`` (T, 24, 3)) with orientation R_j (``global_quat`` (T, 24, 4)). Differentiable;
+    in the dtype of ``joints``."""
+    dt = joints.dtype
+    com = body.com.to(dt).expand(joints.shape[0], _NJ, 3)
+    mass = body.mass.to(dt)
+    return (mass[:, None] * (joints + quat_rotate(global_quat, com))).sum(-2) / mass.sum()
+
+
+def _com_line(joint: int) -> tuple[int, int]:
+    """The joints (a, b) whose line carries body ``joint``'s centre of mass in the joints-only
+    form: the joint and its child (of several, the one above it: spine1 of the pelvis, the
+    neck of spine3); for a leaf (head, balls of the feet, hands) its parent and itself."""
+    kids = skeleton.children(joint)
+    if not kids:
+        return skeleton.PARENTS[joint], joint
+    return joint, max(kids, key=lambda c: skeleton.REST_DIRECTIONS[c - 1][2])
+
+
+COM_LINES: tuple[tuple[int, int], ...] = tuple(_com_line(j) for j in range(_NJ))
+"""Per body, the joints (a, b) of ``joint_com_fractions``' line."""
+
+
+def joint_com_fractions(body: BodyParams) -> Tensor:
+    """(24,) where each body's centre of mass sits on its ``COM_LINES`` line a -> b, as a
+    fraction s of the way from a to b (past b above 1): the projection of the centre of mass
+    on the line in the rest pose. Exact where the centre lies on the line (the limbs'
+    cylinders, s = 0.5); elsewhere it drops the offset across the line (the pelvis box's
+    depth, the foot box below the ankle -> ball line: a few mm to a few cm)."""
+    off = body.offsets
+    rest = [off[0]]
+    for j in range(1, _NJ):  # rest-pose joint positions (SMPL order: parents first)
+        rest.append(rest[skeleton.PARENTS[j]] + off[j])
+    pos = torch.stack(rest)
+    a, b = (list(x) for x in zip(*COM_LINES, strict=True))
+    line = pos[b] - pos[a]
+    return ((pos + body.com - pos[a]) * line).sum(-1) / (line * line).sum(-1)
+
+
+def joints_center_of_mass(
+    joints: np.ndarray, body: BodyParams, valid: np.ndarray | None = None
+) -> np.ndarray:
+    """(T, 3) whole-body centre of mass from (T, 24, 3) joint positions alone (no rotations):
+    each body's mass m_j at ``(1 - s_j) p_a + s_j p_b`` on its ``COM_LINES`` line
+    (``joint_com_fractions``), the mass-weighted mean.
+
+    ``valid``: (T, 24) bool, the joints that were seen (None: all); a body with an unseen end
+    joint is left out and the others' masses renormalised, NaN where no body is usable.
+    """
+    p = np.asarray(joints, dtype=np.float64)
+    a, b = (list(x) for x in zip(*COM_LINES, strict=True))
+    s = joint_com_fractions(body).detach().double().numpy()[None, :, None]
+    points = (1.0 - s) * p[:, a] + s * p[:, b]  # (T, 24, 3) the bodies' centres
+    ok = np.ones(p.shape[:2], dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    ok = ok[:, a] & ok[:, b] & np.isfinite(points).all(-1)
+    w = body.mass.detach().double().numpy()[None] * ok  # (T, 24)
+    total = w.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        com = (w[..., None] * np.nan_to_num(points)).sum(1) / total[:, None]
+    return np.where(total[:, None] > 0, com, np.nan)

@@ -42,8 +42,8 @@ right, y down, z away from the camera), left/right flips already repaired
    camera that contains the viewing rays of the feet fits depth-only errors perfectly.
 5. *Balance prior*: a person standing or walking keeps the centre of mass above the support on
    average, so the vector ``b_t`` from the mid-foot (halfway between ankle and ball) of the
-   support feet to the centre of mass (a joint-only proxy: the de Leva segment fractions of
-   :data:`physmotion.body.mass.DE_LEVA_FRACTIONS` at the segments' midpoints) points up, per frame
+   support feet to the centre of mass (a joint-only proxy: the body model's masses on the
+   template body, :func:`physmotion.body.mass.joints_center_of_mass`) points up, per frame
    within a few degrees. It adds ``sum_t |n x b_t|^2 / balance_sigma_rad^2``: one independent
    measurement of ``n`` per frame. Both terms are quadratic forms in ``n`` once ``h`` is
    eliminated (``h = -n . weighted mean``): the minimiser is the eigenvector of the smallest
@@ -64,7 +64,7 @@ The height error is about the horizontal distance to the person times the tilt e
 per degree at 3 m), so the tilt is what matters; and the metric scale is the detector's: a body
 the detector makes 5% small puts the camera 5% low. On the three Pose2Sim views (BlazePose,
 100 frames of a person balancing on a treadmill) the errors against the scene calibration are
-+4.0 / -2.3 / -37 cm in height, +1.4 / +0.9 / -4.9 degrees in pitch and -0.6 / -0.1 / -6.9
++7.7 / -6.5 / -37.5 cm in height, +2.1 / +0.2 / -4.9 degrees in pitch and -0.7 / +0.1 / -6.6
 degrees in roll (cam03: BlazePose's 3D body leans 6 degrees sideways in that view).
 
 **Diagnostics** (the second return value): ``camera_height_m``, ``pitch_deg`` (the optical
@@ -78,10 +78,12 @@ it: large where the plane has no leverage), ``root_valid_frames``, ``iterations`
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
 import numpy as np
+import torch
 
 from physmotion.body import contacts, skeleton
 from physmotion.body import mass as body
@@ -135,41 +137,20 @@ DEFAULTS: dict[str, float] = {
 }
 
 
-_SIDE_PARTS = ("hip", "knee", "ankle", "foot", "shoulder", "elbow", "wrist", "hand")
-
-
-def _segments() -> list[tuple[str, int, int]]:
-    """(de Leva segment, start joint, end joint): the centre-of-mass proxy's segments."""
-    out = [("trunk", _J["pelvis"], _J["neck"]), ("head_neck", _J["neck"], _J["head"])]
-    for side in ("left", "right"):
-        j = {p: _J[f"{side}_{p}"] for p in _SIDE_PARTS}
-        out += [
-            ("thigh", j["hip"], j["knee"]),
-            ("shank", j["knee"], j["ankle"]),
-            ("foot", j["ankle"], j["foot"]),
-            ("upper_arm", j["shoulder"], j["elbow"]),
-            ("forearm", j["elbow"], j["wrist"]),
-            ("hand", j["wrist"], j["hand"]),
-        ]
-    return out
+@functools.cache
+def _template_body() -> body.BodyParams:
+    """The body model of the template skeleton (float64), the proxy's masses and fractions."""
+    return body.body_params(torch.as_tensor(skeleton.TEMPLATE_BONE_LENGTHS, dtype=torch.float64))
 
 
 def centre_of_mass_proxy(joints: np.ndarray, confidence: np.ndarray) -> np.ndarray:
-    """(T, 3) an approximate centre of mass from (T, 24, 3) joints: de Leva segment mass
-    fractions (``physmotion.body.mass.DE_LEVA_FRACTIONS``) placed at the segments' midpoints; a
-    segment with a missing (NaN or zero-confidence) end joint is left out (weights
-    renormalised). NaN where no segment is usable."""
+    """(T, 3) an approximate centre of mass from (T, 24, 3) joints: the body model's
+    joints-only form (``physmotion.body.mass.joints_center_of_mass``) on the template body; a
+    body with a missing (NaN or zero-confidence) end joint is left out (masses renormalised).
+    NaN where no body is usable."""
     joints = np.asarray(joints, dtype=np.float64)
-    total = np.zeros((joints.shape[0], 3))
-    wsum = np.zeros(joints.shape[0])
-    for segment, a, b in _segments():
-        mid = 0.5 * (joints[:, a] + joints[:, b])
-        ok = np.isfinite(mid).all(-1) & (confidence[:, a] > 0) & (confidence[:, b] > 0)
-        w = body.DE_LEVA_FRACTIONS[segment] * ok
-        total += w[:, None] * np.nan_to_num(mid)
-        wsum += w
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(wsum[:, None] > 0, total / wsum[:, None], np.nan)
+    seen = np.isfinite(joints).all(-1) & (np.asarray(confidence) > 0)
+    return body.joints_center_of_mass(joints, _template_body(), seen)
 
 
 def camera_tilt(up_camera: np.ndarray) -> tuple[float, float]:

@@ -6,8 +6,8 @@ with no measurement. Where a sequence has force plates (``ingest.h5``: ``grf/for
 N per foot, left then right, world frame z up; NaN outside the force file's span), this module
 scores the physics fit's forces against them, beside a kinematic baseline:
 
-* ``center_of_mass``: whole-body centre of mass from the 24 joint positions with a standard
-  segment table (Dempster 1955 as tabulated by Winter, ``SEGMENTS``);
+* ``center_of_mass``: whole-body centre of mass of an artifact's motion, from the body model
+  the fits use (physmotion.body.mass: its bone lengths, joints and rotations);
 * ``com_acceleration``: its acceleration by central second differences (optionally low-passed);
 * ``plate_mass_kg``: the body mass the plates imply, least squares of the measured total
   vertical force against ``m (g + a_com_z)`` over the valid frames;
@@ -27,7 +27,7 @@ plate mass.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +37,8 @@ import torch
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from physmotion.body import contacts, skeleton
+from physmotion.body import contacts
+from physmotion.body import mass as mass_model
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.estimation import markdown_table
 from physmotion.fitting.smoothing import butter_lowpass
@@ -57,78 +58,18 @@ from physmotion.report.plots import (
 
 GRAVITY = pl.GRAVITY
 
-# --- the segment table ------------------------------------------------------------------------
+# --- centre of mass ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Segment:
-    """One body segment: the line from the mean of the ``proximal`` joints to the mean of the
-    ``distal`` joints (indices of physmotion.body.skeleton), its fraction of the body mass and the
-    position of its centre of mass along that line (0 = proximal end, 1 = distal end)."""
-
-    name: str
-    proximal: tuple[int, ...]
-    distal: tuple[int, ...]
-    mass_fraction: float
-    com_fraction: float
-
-
-def _j(*names: str) -> tuple[int, ...]:
-    return tuple(skeleton.JOINT_NAMES.index(n) for n in names)
-
-
-def _sides(name: str, proximal: str, distal: str, mass: float, com: float) -> list[Segment]:
-    return [
-        Segment(f"{s}_{name}", _j(f"{s}_{proximal}"), _j(f"{s}_{distal}"), mass, com)
-        for s in ("left", "right")
-    ]
-
-
-SEGMENTS: tuple[Segment, ...] = (
-    # Dempster (1955) via Winter, Biomechanics and Motor Control of Human Movement (4th ed.,
-    # 2009), Table 4.1: mass fraction, COM from the proximal end. Winter's end points in the
-    # comments; ours are the canonical joints.
-    # head and neck: C7-T1 / ear canal, COM at the ear canal (1.000); ours neck -> head
-    Segment("head_neck", _j("neck"), _j("head"), 0.081, 1.000),
-    # trunk: greater trochanter / glenohumeral joint; ours mid-hips -> mid-shoulders
-    Segment(
-        "trunk", _j("left_hip", "right_hip"), _j("left_shoulder", "right_shoulder"), 0.497, 0.50
-    ),
-    # upper arm: glenohumeral axis / elbow axis
-    *_sides("upper_arm", "shoulder", "elbow", 0.028, 0.436),
-    # forearm: elbow axis / ulnar styloid
-    *_sides("forearm", "elbow", "wrist", 0.016, 0.430),
-    # hand: wrist axis / knuckle II of the middle finger; ours wrist -> hand
-    *_sides("hand", "wrist", "hand", 0.006, 0.506),
-    # thigh: greater trochanter / femoral condyles; ours hip -> knee
-    *_sides("thigh", "hip", "knee", 0.100, 0.433),
-    # leg (shank): femoral condyles / medial malleolus; ours knee -> ankle
-    *_sides("shank", "knee", "ankle", 0.0465, 0.433),
-    # foot: lateral malleolus / head of metatarsal II; ours ankle -> ball of the foot
-    *_sides("foot", "ankle", "foot", 0.0145, 0.50),
-)
-"""The segment table behind ``center_of_mass`` (fractions sum to 1)."""
-
-
-def segment_matrix(segments: Sequence[Segment] = SEGMENTS) -> np.ndarray:
-    """(24,) weight of each joint in the whole-body centre of mass: COM = sum_j w_j p_j.
-
-    Each segment's COM is ``(1 - c) mean(proximal) + c mean(distal)``, weighted by its mass
-    fraction; the weights sum to the table's total mass fraction (1)."""
-    w = np.zeros(skeleton.NUM_JOINTS)
-    for s in segments:
-        w[list(s.proximal)] += s.mass_fraction * (1.0 - s.com_fraction) / len(s.proximal)
-        w[list(s.distal)] += s.mass_fraction * s.com_fraction / len(s.distal)
-    return w
-
-
-def center_of_mass(joints: np.ndarray, segments: Sequence[Segment] = SEGMENTS) -> np.ndarray:
-    """(T, 3) whole-body centre of mass from (T, 24, 3) joint positions (``SEGMENTS``)."""
-    j = np.asarray(joints, dtype=np.float64)
-    if j.ndim != 3 or j.shape[1:] != (skeleton.NUM_JOINTS, 3):
-        raise ValueError(f"joints {j.shape}, expected (T, {skeleton.NUM_JOINTS}, 3)")
-    w = segment_matrix(segments)
-    return np.einsum("j,tjk->tk", w / w.sum(), j)
+def center_of_mass(art: Artifact) -> np.ndarray:
+    """(T, 3) whole-body centre of mass of an artifact's motion: the body model of its bone
+    lengths (physmotion.body.mass, the fit's) posed by its joints and global rotations
+    (``physmotion.body.mass.center_of_mass``)."""
+    joints, glob, bl = (
+        torch.as_tensor(art.read(n), dtype=torch.float64)
+        for n in ("joints", "global_quat", "bone_lengths")
+    )
+    return mass_model.center_of_mass(joints, glob, mass_model.body_params(bl)).numpy()
 
 
 def com_acceleration(com: np.ndarray, fps: float, lowpass_hz: float | None = None) -> np.ndarray:
@@ -241,7 +182,7 @@ def baseline_split(com_xy: np.ndarray, feet_xy: np.ndarray, in_contact: np.ndarr
 
 
 def kinematic_baseline(
-    joints: np.ndarray,
+    com: np.ndarray,
     points: np.ndarray,
     in_contact: np.ndarray,
     fps: float,
@@ -251,10 +192,9 @@ def kinematic_baseline(
     """(T, 2) per-foot vertical force in body weights from the motion's kinematics alone.
 
     Total ``(g + a_com_z) / g`` (``m (g + a_com_z)`` in units of ``m g``: the mass cancels),
-    with the centre of mass of ``joints`` (``center_of_mass``) and its acceleration
+    with the centre of mass ``com`` (T, 3) (``center_of_mass``) and its acceleration
     (``com_acceleration``, NaN at the end frames), split by ``baseline_split`` between the
     feet ``in_contact`` (T, 2) at their ``foot_centers_xy`` of ``points`` (T, 8, 3)."""
-    com = center_of_mass(joints)
     acc = com_acceleration(com, fps, lowpass_hz)
     total = (float(gravity) + acc[:, 2]) / float(gravity)
     w = baseline_split(com[:, :2], foot_centers_xy(points), in_contact)
@@ -461,10 +401,10 @@ def compare_chunk(
     height, speed = opts["contact_height_m"], opts["contact_speed_mps"]
     lowpass = opts["com_lowpass_hz"] or None
 
-    gt_joints = gt.read("joints")
+    gt_com = center_of_mass(gt)
     gt_points = _contact_points(gt)
     gt_contact = foot_ground_contact(gt_points, fps, height, speed, ground_z)
-    acc = com_acceleration(center_of_mass(gt_joints), fps, lowpass)
+    acc = com_acceleration(gt_com, fps, lowpass)
     valid = valid_frames(measured_fz, gt_contact, opts["stance_force_N"]) & np.isfinite(acc[:, 2])
     mass = plate_mass_kg(np.nansum(measured_fz, axis=1), acc[:, 2], valid)
     measured_bw = measured_fz / (mass * GRAVITY)
@@ -480,10 +420,10 @@ def compare_chunk(
     kin_points = _contact_points(kin)
     stance[BASELINE_KINFIT] = foot_ground_contact(kin_points, fps, height, speed, ground_z)
     estimates[BASELINE_KINFIT] = kinematic_baseline(
-        kin.read("joints"), kin_points, stance[BASELINE_KINFIT], fps, lowpass
+        center_of_mass(kin), kin_points, stance[BASELINE_KINFIT], fps, lowpass
     )
     stance[BASELINE_GT] = gt_contact
-    estimates[BASELINE_GT] = kinematic_baseline(gt_joints, gt_points, gt_contact, fps, lowpass)
+    estimates[BASELINE_GT] = kinematic_baseline(gt_com, gt_points, gt_contact, fps, lowpass)
 
     meta = {k: gt.attrs.get(k, "") for k in METADATA_KEYS}
     rows = []
@@ -659,7 +599,7 @@ def grf_markdown(
         "its own m g (`body_mass_kg`), the measured forces over the m g of the mass the plates "
         "imply (`plate_mass_kg`: least squares of the measured total against m (g + a_com) of "
         "the ground-truth motion). Kinematic baselines: m (g + a_com_z) from the centre of mass "
-        "of the motion (Dempster's segment table via Winter) split between the feet in "
+        "of the motion (the fits' body model of its bone lengths) split between the feet in "
         "kinematic contact by their distance to the centre of mass's ground projection (the "
         "nearer foot carries more), `baseline_kinfit` from the physics fit's input motion, "
         "`baseline_gt` from the ground truth. Scored frames (`frames`): both feet measured, "
