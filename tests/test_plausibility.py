@@ -17,7 +17,9 @@ import pytest
 import torch
 
 from physmotion.body import contacts, kinematics, skeleton
-from physmotion.body.rotations import quat_exp, quat_mul, quat_rotate
+from physmotion.body.rotations import quat_exp, quat_mul, quat_rotate, quat_to_matrix
+from physmotion.dynamics import rnea as dynamics
+from physmotion.dynamics.finite_differences import finite_differences
 from physmotion.evaluation import estimation as evaluation
 from physmotion.evaluation import force_checks as fc
 from physmotion.evaluation import plausibility as pl
@@ -153,6 +155,29 @@ def test_too_fast_a_horizontal_push_is_bounded_by_friction_and_locally_optimal()
     for _ in range(20):
         delta = np.einsum("tik,kc->tic", rng.random((t, 8, 4)), edges) * 5.0  # adds force
         assert (objective(np.nan_to_num(best.forces) + delta) >= base - 1e-9).all()
+
+
+def test_the_nnls_columns_are_the_dynamics_affine_map_of_the_forces():
+    """The closed-form columns of best_nonnegative_forces against the exact derivative of
+    physmotion.dynamics.rnea.root_residual in the forces (autograd: root_residual_affine)."""
+    m = _posed(_rest_motion(7), "bent")
+    m["root_pos"][:, :2] += 0.3 * (np.arange(7)[:, None] / FPS) ** 2 * [1.0, -2.0]  # accelerates
+    rp, rq, lq = (torch.as_tensor(m[k]) for k in ("root_pos", "root_quat", "local_quat"))
+    body = pl.body_of(m["bone_lengths"])
+    d = finite_differences(rp, rq, lq, FPS, scheme="paper")
+    r0, jac = dynamics.root_residual_affine(d, body, method="composite")
+    kept = d.frames.numpy()
+    points = pl.contact_points_from_motion(**m)[kept]
+    edges = contacts.pyramid_edges()
+    rot0 = quat_to_matrix(rq).numpy()[kept]
+    columns = pl._pyramid_columns(points, m["root_pos"][kept], rot0, edges)
+    mass = float(body.total_mass)
+    # lambda_ik = 1 is the force m g e_k at point i: the residual per kg falls by the column
+    jac_i = jac.numpy().reshape(len(kept), 6, 8, 3)
+    expected = -np.einsum("tric,kc->tikr", jac_i, edges) * G  # m g / m
+    np.testing.assert_allclose(columns, expected, atol=1e-10)
+    r = pl.root_residual_per_kg(**m, fps=FPS)[kept]
+    np.testing.assert_allclose(r, r0.numpy() / mass, atol=1e-10)
 
 
 def test_pyramid_edges_lie_on_the_cone():
