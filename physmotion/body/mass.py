@@ -9,6 +9,8 @@ past the joint; the table is in docs/body-model.md.
 ``BodyParams`` is the per-evaluation state the dynamics needs; everything in it is a
 differentiable function of the bone lengths (``body_params``), hence of the shape
 coefficients ``beta`` (``body_params_from_beta``).
+The project's one centre-of-mass model is this one: ``center_of_mass`` of a posed body, and
+``joints_center_of_mass``, its form for joint positions alone (detections).
 
 The mass model follows supplementary B: "Mass and inertial properties are calculated assuming
 constant density of 1000 kg/m^3"; box and sphere primitives of the feet, torso and head are
