@@ -116,9 +116,9 @@ def _cpu_s() -> float:
 
 def _record_lbfgs(records: list[dict[str, Any]]) -> None:
     """Wrap ``run_lbfgs`` where kinfit and physfit look it up, recording each run."""
-    from physmotion.fitting import kinfit, physfit
+    from physmotion.fitting import kinfit, lbfgs, physfit
 
-    real = kinfit.run_lbfgs
+    real = lbfgs.run_lbfgs
 
     def recorded(model, loss_fn, iterations, **kwargs):
         res = real(model, loss_fn, iterations, **kwargs)
@@ -351,20 +351,16 @@ def _motion_scalar(m) -> Any:
 
 def _load_fit_inputs(kw: dict[str, Any]):
     """The stage's inputs, read as make_kinfit_artifact / make_physfit_artifact read them."""
-    import torch
-
-    from physmotion.fitting.kinfit import DTYPE, read_fit_inputs
+    from physmotion.fitting.inputs import read_fit_inputs
+    from physmotion.fitting.starting_point import KinfitChoices
 
     src_path = kw["smooth_path"] if "smooth_path" in kw else kw["start_path"]
     inp = read_fit_inputs(
         src_path, kw["keypoints_path"], kw["shape_space_path"], kw["pose_prior_path"], "fit"
     )
     extra = {}
-    if "start_path" in kw:
-        extra = {
-            "beta0": torch.as_tensor(inp.source.read("shape/beta"), dtype=DTYPE),
-            "scale0": float(inp.source.read("scale")),
-        }
+    if "start_path" in kw:  # physfit init: kinfit, with what the kinematic fit chose
+        extra = {"kinfit": KinfitChoices.read(inp.source)}
     return inp.motion, inp.det, inp.shape_space, inp.pose_prior, inp.fps, extra
 
 
@@ -390,10 +386,10 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
     from physmotion.dynamics.finite_differences import finite_differences
     from physmotion.dynamics.rnea import root_residual
     from physmotion.fitting import physics_losses as pl
-    from physmotion.fitting.kinfit import prepare_fit
-    from physmotion.fitting.kinfit import resolve_config as kin_resolve
+    from physmotion.fitting.kinematic_settings import resolve_config as kin_resolve
     from physmotion.fitting.losses import smoothness_terms
     from physmotion.fitting.physfit import prepare_physics
+    from physmotion.fitting.starting_point import prepare_fit
 
     init, det, space, prior, fps, extra = _load_fit_inputs(kw)
     log = logging.getLogger("physmotion.benchmark")
@@ -405,7 +401,7 @@ def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[
             prior,
             fps,
             kw.get("physfit_config"),
-            kw.get("kinfit_config"),
+            None if extra else kw.get("kinfit_config"),
             **extra,
             log=log,
             desc="breakdown",

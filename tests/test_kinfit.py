@@ -4,8 +4,6 @@ divergence), the stage artifact, and bad detections (all low-confidence, partly 
 
 from __future__ import annotations
 
-import math
-
 import h5py
 import numpy as np
 import pytest
@@ -18,6 +16,14 @@ from physmotion.body.kinematics import forward_kinematics, forward_kinematics_np
 from physmotion.body.rotations import quat_exp, quat_mul
 from physmotion.body.shape import ShapeSpace
 from physmotion.errors import InputError
+from physmotion.fitting import (
+    ground_prior,
+    inputs,
+    kinematic_loss,
+    kinematic_settings,
+    motion_model,
+    starting_point,
+)
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting.losses import project_points
 from physmotion.fitting.pose_prior import PRIOR_JOINTS, PosePrior
@@ -60,7 +66,7 @@ def _shape_space() -> ShapeSpace:
     )
 
 
-def _base_motion(n: int, seed: int = 0) -> kf.InitialMotion:
+def _base_motion(n: int, seed: int = 0) -> inputs.InitialMotion:
     """A smooth walking-like motion: the root moves sideways, turns a little, joints sway."""
     rng = np.random.default_rng(seed)
     time = np.arange(n) / FPS
@@ -73,7 +79,7 @@ def _base_motion(n: int, seed: int = 0) -> kf.InitialMotion:
     phase = rng.uniform(0, 2 * np.pi, size=(1, 23, 3))
     aa = amp * np.sin(2.0 * time[:, None, None] + phase)
     local = quat_exp(torch.as_tensor(aa, dtype=F64))
-    return kf.InitialMotion(
+    return inputs.InitialMotion(
         root_pos=torch.as_tensor(root, dtype=F64),
         yaw=torch.as_tensor(yaw, dtype=F64),
         xy_quat=xy,
@@ -82,11 +88,13 @@ def _base_motion(n: int, seed: int = 0) -> kf.InitialMotion:
     )
 
 
-def _ground_truth(base: kf.InitialMotion, ss: ShapeSpace, beta: np.ndarray, seed: int = 1):
+def _ground_truth(base: inputs.InitialMotion, ss: ShapeSpace, beta: np.ndarray, seed: int = 1):
     """Joints of ``base`` changed by random spline offsets and shape ``beta`` (the fit's family)."""
     rng = np.random.default_rng(seed)
     n = base.n_frames
-    model = kf.KinematicModel(base, ss, torch.as_tensor(beta, dtype=F64), 1.0, knot_every=8)
+    model = motion_model.KinematicModel(
+        base, ss, torch.as_tensor(beta, dtype=F64), 1.0, knot_every=8
+    )
     with torch.no_grad():
         for spline, sigma in (
             (model.root_offset, 0.05),
@@ -103,12 +111,14 @@ def _ground_truth(base: kf.InitialMotion, ss: ShapeSpace, beta: np.ndarray, seed
     return motion
 
 
-def _detections(joints: torch.Tensor, confidence: float = 1.0) -> kf.Detections:
+def _detections(joints: torch.Tensor, confidence: float = 1.0) -> inputs.Detections:
     """Noise-free detections of ``joints``: the exact projection and camera-frame 3D at scale 1."""
     kp2d = project_points(joints, K, R, T_VEC)
     rel = (joints - joints[:, :1]) @ torch.as_tensor(R).T
     conf = torch.full(joints.shape[:2], confidence, dtype=F64)
-    return kf.Detections(kp2d, rel, conf, *(torch.as_tensor(a, dtype=F64) for a in (K, R, T_VEC)))
+    return inputs.Detections(
+        kp2d, rel, conf, *(torch.as_tensor(a, dtype=F64) for a in (K, R, T_VEC))
+    )
 
 
 def test_noise_free_detections_are_recovered_with_the_priors_off():
@@ -161,7 +171,7 @@ def test_noise_free_detections_are_recovered_with_the_priors_off():
 def test_zero_offsets_reproduce_the_initial_motion():
     ss = _shape_space()
     base = _base_motion(30)
-    model = kf.KinematicModel(base, ss, torch.zeros(2, dtype=F64), 1.0)
+    model = motion_model.KinematicModel(base, ss, torch.zeros(2, dtype=F64), 1.0)
     with torch.no_grad():
         m = model()
     np.testing.assert_allclose(m.root_pos.numpy(), base.root_pos.numpy(), atol=1e-12)
@@ -177,7 +187,7 @@ def test_rescaling_about_the_camera_keeps_the_projection():
     Rt, tt = torch.as_tensor(R), torch.as_tensor(T_VEC)
     bones = ss.bone_lengths(torch.zeros(2, dtype=F64))
     j0, _ = forward_kinematics(base.root_pos, q, base.local_quat, rest_offsets(bones))
-    root = kf.rescale_about_camera(base.root_pos, 0.9, Rt, tt)
+    root = starting_point.rescale_about_camera(base.root_pos, 0.9, Rt, tt)
     j1, _ = forward_kinematics(root, q, base.local_quat, rest_offsets(0.9 * bones))
     uv0, uv1 = project_points(j0, K, R, T_VEC), project_points(j1, K, R, T_VEC)
     assert (uv0 - uv1).abs().max() < 1e-9
@@ -189,82 +199,13 @@ def test_the_initial_body_comes_from_the_3d_detections():
     beta_true = np.array([-0.04, 0.1])
     gt = _ground_truth(base, ss, beta_true)
     det = _detections(gt.joints)
-    lengths = kf.detection_bone_lengths(det, 0.3)
+    lengths = starting_point.detection_bone_lengths(det, 0.3)
     np.testing.assert_allclose(lengths, ss.bone_lengths(torch.as_tensor(beta_true)), rtol=1e-9)
-    np.testing.assert_allclose(kf.initial_beta(ss, lengths).numpy(), beta_true, atol=1e-9)
-    clipped = kf.initial_beta(ss, lengths * 2.0, max_std=3.0).numpy()
+    np.testing.assert_allclose(
+        starting_point.initial_beta(ss, lengths).numpy(), beta_true, atol=1e-9
+    )
+    clipped = starting_point.initial_beta(ss, lengths * 2.0, max_std=3.0).numpy()
     assert clipped[0] == pytest.approx(0.18)  # 3 prior std of the size direction
-
-
-# --- the L-BFGS loop -----------------------------------------------------------------------
-
-
-class _Quadratic(torch.nn.Module):
-    def __init__(self):
-        super().__init__()
-        self.x = torch.nn.Parameter(torch.tensor([3.0, -2.0, 1.0], dtype=F64))
-
-    def loss(self):
-        a = torch.tensor([1.0, 10.0, 100.0], dtype=F64)
-        value = (a * (self.x - 1.0) ** 2).sum()
-        return value, {"2d": value}
-
-
-def test_lbfgs_records_iterations_and_evaluations_and_stops_on_tolerance():
-    m = _Quadratic()
-    res = kf.run_lbfgs(m, m.loss, 250, tolerance_grad=1e-10, tolerance_change=1e-14)
-    assert res.stop_reason in ("tolerance_grad", "tolerance_change")
-    assert 0 < res.iterations < 50
-    assert res.evaluations >= res.iterations
-    np.testing.assert_allclose(m.x.detach().numpy(), 1.0, atol=1e-6)
-    assert len(res.history["total"]) == res.iterations + 1
-    assert res.history["2d"] == res.history["total"]
-    assert res.history["3d"] == [0.0] * (res.iterations + 1)
-
-
-def test_lbfgs_counts_each_evaluation_once():
-    """Stepping one iteration at a time re-enters torch's step at the accepted point; the
-    cache answers that call, so evaluations equal the loss computations actually done."""
-    m = _Quadratic()
-    calls = []
-
-    def loss():
-        calls.append(1)
-        return m.loss()
-
-    res = kf.run_lbfgs(m, loss, 5, tolerance_grad=0.0, tolerance_change=0.0)
-    assert res.evaluations == len(calls)
-    assert res.iterations == 5
-
-
-def test_lbfgs_keeps_the_best_iterate_when_the_loss_turns_nan():
-    m = _Quadratic()
-    calls = []
-
-    def loss():
-        calls.append(1)
-        value, terms = m.loss()
-        if len(calls) > 4:
-            value = value * float("nan")
-        return value, terms
-
-    res = kf.run_lbfgs(m, loss, 50, tolerance_grad=0.0, tolerance_change=0.0)
-    # The line search rejects the NaN trial points (they count as +inf), cannot move, and the
-    # loop stops; a NaN accepted point would stop it as "diverged". Either way the best
-    # finite iterate is kept.
-    assert res.stop_reason in ("diverged", "tolerance_change")
-    assert res.iterations < 50
-    assert torch.isfinite(m.x).all()
-    kept = m.loss()[0].detach()
-    finite = [v for v in res.history["total"] if math.isfinite(v)]
-    assert float(kept) == pytest.approx(min(finite))
-    assert float(kept) < res.history["total"][0]
-
-
-def test_lbfgs_refuses_a_non_finite_start():
-    m = _Quadratic()
-    with pytest.raises(InputError, match="not finite"):
-        kf.run_lbfgs(m, lambda: (m.loss()[0] * float("inf"), {}), 5)
 
 
 # --- the stage artifact and bad detections -------------------------------------------------
@@ -366,7 +307,7 @@ def test_stage_writes_the_motion_splines_and_loss_history(tmp_path):
     n_knots = len(art.read("spline/knots"))
     assert art.read("spline/joints/knot_values").shape == (n_knots, 23, 3)
     assert art.read("spline/root_pos/tangents").shape == (n_knots, 3)
-    for term in (*kf.TERMS, "total"):
+    for term in (*kinematic_loss.TERMS, "total"):
         hist = art.read(f"loss/{term}")
         assert hist.shape == (res.optim.iterations + 1,), term
     total = art.read("loss/total")
@@ -447,7 +388,9 @@ def test_config_yaml_and_schema_cover_every_kinfit_key():
     props = schema["properties"]["kinfit"]["properties"]
     assert set(config) == set(kf.DEFAULT_CONFIG) == set(props)
     assert (
-        set(config["weights"]) == set(kf.KINFIT_WEIGHT_KEYS) == set(props["weights"]["properties"])
+        set(config["weights"])
+        == set(kinematic_settings.KINFIT_WEIGHT_KEYS)
+        == set(props["weights"]["properties"])
     )
     # valid as shipped, and the library's defaults are config.yaml's values
     assert kf.resolve_config(config) == kf.resolve_config({})
@@ -455,7 +398,7 @@ def test_config_yaml_and_schema_cover_every_kinfit_key():
 
 def test_model_parameters_are_the_papers_variables():
     base = _base_motion(50)
-    model = kf.KinematicModel(base, _shape_space(), torch.zeros(2, dtype=F64), 1.0)
+    model = motion_model.KinematicModel(base, _shape_space(), torch.zeros(2, dtype=F64), 1.0)
     names = dict(model.named_parameters())
     assert set(names) == {
         "beta",
@@ -497,16 +440,18 @@ def test_the_loss_computes_the_keypoint_weights_once_and_matches_the_raw_losses(
     det.confidence[1, :3] = 0.1  # below min_confidence
     det.confidence[5, 9] = float("nan")
     det.confidence[6, 10] = 0.0
-    loss = kf.KinfitLoss(det, kf.DEFAULT_CONFIG["weights"], FPS, ss, min_confidence=0.3)
-    model = kf.KinematicModel(base, ss, torch.tensor([0.01, 0.0], dtype=F64), 1.03)
+    loss = kinematic_loss.KinematicLoss(
+        det, kf.DEFAULT_CONFIG["weights"], FPS, ss, min_confidence=0.3
+    )
+    model = motion_model.KinematicModel(base, ss, torch.tensor([0.01, 0.0], dtype=F64), 1.03)
     calls = []
-    real = kf.keypoint_weights
+    real = kinematic_loss.keypoint_weights
 
     def counting(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(kf, "keypoint_weights", counting)
+    monkeypatch.setattr(kinematic_loss, "keypoint_weights", counting)
     for _ in range(3):
         motion = model()
         terms = loss.terms(motion, model.scale, model.beta)
@@ -542,27 +487,29 @@ def test_the_ground_gate_marks_still_feet_loaded():
     k2[:, [8, 11], 0] = np.arange(t)[:, None] * 8.0  # right foot: 8 px/frame = 1 height/s
     conf = np.ones((t, 24))
     eye = np.eye(3)
-    det = kf.Detections.from_arrays(
+    det = inputs.Detections.from_arrays(
         keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=conf, K=eye, R=eye,
         t=np.zeros(3),
     )  # fmt: skip
     cfg = {"ground_gate_speed": 0.3, "ground_gate_span_s": 0.06, "ground_gate_lower_m": 0.0}
     joints = torch.zeros(t, 24, 3, dtype=torch.float64)
-    loaded = kf.loaded_feet(det, joints, fps, cfg, 0.3).numpy()
+    loaded = ground_prior.loaded_feet(det, joints, fps, cfg, 0.3).numpy()
     assert loaded[:, 0].all() and not loaded[:, 1].any()
     conf[:, [7, 10]] = 0.0  # the left foot's keypoints unknown: not loaded
-    det_low = kf.Detections.from_arrays(
+    det_low = inputs.Detections.from_arrays(
         keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=conf, K=eye, R=eye,
         t=np.zeros(3),
     )  # fmt: skip
-    assert not kf.loaded_feet(det_low, joints, fps, cfg, 0.3).numpy().any()
+    assert not ground_prior.loaded_feet(det_low, joints, fps, cfg, 0.3).numpy().any()
     k2[:, [8, 11], 0] = 0.0  # both feet still now; the right foot 20 cm up in the base motion
-    det_still = kf.Detections.from_arrays(
+    det_still = inputs.Detections.from_arrays(
         keypoints2d=k2, keypoints3d=np.zeros((t, 24, 3)), confidence=np.ones((t, 24)), K=eye,
         R=eye, t=np.zeros(3),
     )  # fmt: skip
     joints[:, [8, 11], 2] = 0.2
-    both = kf.loaded_feet(det_still, joints, fps, cfg, 0.3).numpy()
+    both = ground_prior.loaded_feet(det_still, joints, fps, cfg, 0.3).numpy()
     assert both.all()
-    lower = kf.loaded_feet(det_still, joints, fps, {**cfg, "ground_gate_lower_m": 0.05}, 0.3)
+    lower = ground_prior.loaded_feet(
+        det_still, joints, fps, {**cfg, "ground_gate_lower_m": 0.05}, 0.3
+    )
     assert lower.numpy()[:, 0].all() and not lower.numpy()[:, 1].any()

@@ -32,6 +32,15 @@ from physmotion.body.mass import body_params, contact_points_world
 from physmotion.body.rotations import quat_conj, quat_exp, quat_rotate
 from physmotion.dynamics.rnea import GRAVITY
 from physmotion.errors import InputError
+from physmotion.fitting import (
+    inputs,
+    kinematic_loss,
+    kinematic_settings,
+    lbfgs,
+    motion_model,
+    physics_model,
+    starting_point,
+)
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting import physfit as pf
 from physmotion.fitting import physics_losses as pl
@@ -55,12 +64,12 @@ def _one_thread():
 # --- helpers -----------------------------------------------------------------------------------
 
 
-def _static_base(n: int, root_pos, yaw: float, tilt, local: torch.Tensor) -> kf.InitialMotion:
+def _static_base(n: int, root_pos, yaw: float, tilt, local: torch.Tensor) -> inputs.InitialMotion:
     """A motion that holds one pose: root ``root_pos`` (3,), heading ``yaw``, tilt ``tilt``
     (axis-angle about x, y), joint rotations ``local`` (23, 4) at every frame."""
     ss = _shape_space()
     xy = quat_exp(torch.tensor([[tilt[0], tilt[1], 0.0]], dtype=F64))
-    return kf.InitialMotion(
+    return inputs.InitialMotion(
         root_pos=torch.as_tensor(root_pos, dtype=F64).expand(n, 3).clone(),
         yaw=torch.full((n,), float(yaw), dtype=F64),
         xy_quat=xy.expand(n, 4).clone(),
@@ -69,11 +78,11 @@ def _static_base(n: int, root_pos, yaw: float, tilt, local: torch.Tensor) -> kf.
     )
 
 
-def _kin_loss(model: kf.KinematicModel) -> kf.KinfitLoss:
+def _kin_loss(model: motion_model.KinematicModel) -> kinematic_loss.KinematicLoss:
     """A KinfitLoss (default weights) against exact detections of the model's motion."""
     with torch.no_grad():
         joints = model().joints
-    return kf.KinfitLoss(
+    return kinematic_loss.KinematicLoss(
         _detections(joints, confidence=0.9), kf.DEFAULT_CONFIG["weights"], FPS, model.shape_space
     )
 
@@ -87,7 +96,7 @@ def _prior() -> PosePrior:
     )
 
 
-def _set_raw_normal(forces: pf.ContactForces, raw: float) -> None:
+def _set_raw_normal(forces: physics_model.ContactForces, raw: float) -> None:
     """Make the forces' spline constant: tangential 0, normal parameter ``raw`` (softplus)."""
     with torch.no_grad():
         forces.spline.knot_values.zero_()
@@ -95,7 +104,7 @@ def _set_raw_normal(forces: pf.ContactForces, raw: float) -> None:
         forces.spline.tangents.zero_()
 
 
-def _centre_of_mass(st: pf.PhysicsState) -> torch.Tensor:
+def _centre_of_mass(st: physics_model.PhysicsState) -> torch.Tensor:
     """(T, 3) world COM from the body's masses and COMs and the motion's joints/rotations."""
     m = st.motion
     t = m.joints.shape[0]
@@ -103,7 +112,7 @@ def _centre_of_mass(st: pf.PhysicsState) -> torch.Tensor:
     return (st.body.mass[:, None] * com_world).sum(1) / st.body.mass.sum()
 
 
-def _to_root(st: pf.PhysicsState, world: torch.Tensor) -> torch.Tensor:
+def _to_root(st: physics_model.PhysicsState, world: torch.Tensor) -> torch.Tensor:
     """(T, 3) world vectors in the root frame, frames 1..T-2 (the residual's frames)."""
     return quat_rotate(quat_conj(st.motion.root_quat), world)[1:-1]
 
@@ -118,7 +127,7 @@ def _ballistic(gravity: float, scheme: str, n: int = 17):
     local = quat_exp(torch.as_tensor(np.random.default_rng(0).normal(0, 0.3, (23, 3)), dtype=F64))
     p0 = torch.tensor([0.3, -0.2, 3.0], dtype=F64)
     base = _static_base(n, p0, 0.7, (0.1, -0.05), local)
-    model = kf.KinematicModel(base, ss, torch.tensor([0.02, 0.05], dtype=F64), 1.0, 8)
+    model = motion_model.KinematicModel(base, ss, torch.tensor([0.02, 0.05], dtype=F64), 1.0, 8)
     t = torch.arange(n, dtype=F64) / FPS
     v0 = torch.tensor([0.5, 0.2, 1.5], dtype=F64)
     path = v0 * t[:, None] - 0.5 * gravity * (t * t)[:, None] * E_Z
@@ -129,9 +138,11 @@ def _ballistic(gravity: float, scheme: str, n: int = 17):
         root = model().root_pos
     # Cubic Hermite splines hold a parabola exactly.
     assert (root - p0 - path).abs().max() < 1e-12
-    forces = pf.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8, 30.0)
-    phys = pf.PhysicsModel(model, forces)
-    loss = pf.PhysfitLoss(_kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS, fd_scheme=scheme)
+    forces = physics_model.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8, 30.0)
+    phys = physics_model.PhysicsModel(model, forces)
+    loss = physics_model.PhysfitLoss(
+        _kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS, fd_scheme=scheme
+    )
     return phys, loss
 
 
@@ -187,7 +198,7 @@ def _standing(n: int = 12):
     aa[[j - 1 for j in legs]] = 0.0
     local = quat_exp(torch.as_tensor(aa, dtype=F64))
     base = _static_base(n, [0.4, 0.1, 1.0], -0.6, (0.0, 0.0), local)
-    model = kf.KinematicModel(base, ss, torch.tensor([-0.03, 0.1], dtype=F64), 1.0, 8)
+    model = motion_model.KinematicModel(base, ss, torch.tensor([-0.03, 0.1], dtype=F64), 1.0, 8)
     with torch.no_grad():
         m = model()
         body_points = contact_points(m.joints, m.global_quat, m.bone_lengths)
@@ -195,7 +206,7 @@ def _standing(n: int = 12):
     return model
 
 
-def _support_through_com(st: pf.PhysicsState) -> torch.Tensor:
+def _support_through_com(st: physics_model.PhysicsState) -> torch.Tensor:
     """(8,) vertical forces (N) at frame 0's points: sum m g, resultant through the COM (the
     minimum-norm solution of sum f = m g and zero torque about the COM's x and y axes)."""
     points = st.points[0]
@@ -211,8 +222,10 @@ def _support_through_com(st: pf.PhysicsState) -> torch.Tensor:
 def test_standing_still_with_the_weight_through_the_centre_of_mass_has_zero_residual():
     n = 12
     model = _standing(n)
-    probe = pf.PhysicsModel(model, pf.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8))
-    loss = pf.PhysfitLoss(_kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS)
+    probe = physics_model.PhysicsModel(
+        model, physics_model.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8)
+    )
+    loss = physics_model.PhysfitLoss(_kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS)
     with torch.no_grad():
         st = loss.state(probe)
     assert st.points[..., 2].abs().max() < 1e-12  # the 8 sole corners on the ground
@@ -222,7 +235,9 @@ def test_standing_still_with_the_weight_through_the_centre_of_mass_has_zero_resi
     scaled = torch.zeros(n, 8, 3, dtype=F64)
     scaled[..., 2] = fz / (mass * GRAVITY / 8)
     for knot_every in (1, 8):  # constant in time: the spline is exact either way
-        phys = pf.PhysicsModel(model, pf.ContactForces(scaled, knot_every, 30.0))
+        phys = physics_model.PhysicsModel(
+            model, physics_model.ContactForces(scaled, knot_every, 30.0)
+        )
         with torch.no_grad():
             st = loss.state(phys)
             terms = loss.physics_terms(st)
@@ -245,7 +260,7 @@ def test_standing_still_with_the_weight_through_the_centre_of_mass_has_zero_resi
     # COM): the residual torque is the weight's moment about the root minus the forces'.
     equal = torch.zeros(n, 8, 3, dtype=F64)
     equal[..., 2] = 1.0
-    phys = pf.PhysicsModel(model, pf.ContactForces(equal, 8, 30.0))
+    phys = physics_model.PhysicsModel(model, physics_model.ContactForces(equal, 8, 30.0))
     with torch.no_grad():
         st = loss.state(phys)
     root = st.motion.root_pos
@@ -265,8 +280,12 @@ def test_a_bounce_with_forces_varying_in_time_has_zero_residual_at_every_frame(s
     frame holds the forces exactly; forces one frame off would leave (s_(t+1) - s_t) g."""
     n = 24
     model = _standing(n)
-    loss = pf.PhysfitLoss(_kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS, fd_scheme=scheme)
-    probe = pf.PhysicsModel(model, pf.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8))
+    loss = physics_model.PhysfitLoss(
+        _kin_loss(model), pf.DEFAULT_PHYSICS_WEIGHTS, FPS, fd_scheme=scheme
+    )
+    probe = physics_model.PhysicsModel(
+        model, physics_model.ContactForces(torch.zeros(n, 8, 3, dtype=F64), 8)
+    )
     with torch.no_grad():
         st = loss.state(probe)
         fz = _support_through_com(st)
@@ -281,7 +300,7 @@ def test_a_bounce_with_forces_varying_in_time_has_zero_residual_at_every_frame(s
     mass = float(st.body.mass.sum())
     scaled = torch.zeros(n, 8, 3, dtype=F64)
     scaled[..., 2] = s[:, None] * fz / (mass * GRAVITY / 8)
-    phys = pf.PhysicsModel(model, pf.ContactForces(scaled, 1, 30.0))
+    phys = physics_model.PhysicsModel(model, physics_model.ContactForces(scaled, 1, 30.0))
     with torch.no_grad():
         st = loss.state(phys)
     assert (st.scaled_forces - scaled).abs().max() < 1e-9
@@ -289,7 +308,9 @@ def test_a_bounce_with_forces_varying_in_time_has_zero_residual_at_every_frame(s
     # The check has teeth: the forces one frame late leave (s_t - s_(t-1)) g, up to 0.25 g.
     late = torch.cat([scaled[:1], scaled[:-1]])
     with torch.no_grad():
-        st = loss.state(pf.PhysicsModel(model, pf.ContactForces(late, 1, 30.0)))
+        st = loss.state(
+            physics_model.PhysicsModel(model, physics_model.ContactForces(late, 1, 30.0))
+        )
     np.testing.assert_allclose(
         st.residual_per_kg[:, :3].norm(dim=-1).numpy(),
         (GRAVITY * (s[1:-1] - s[:-2]).abs()).numpy(),
@@ -316,7 +337,9 @@ def test_initial_forces_share_the_weight_among_the_points_near_the_ground(floor)
     )
     rng = np.random.default_rng(2)
     pts = np.concatenate([rng.normal(0, 0.3, (len(z), 8, 2)), z[..., None]], -1)
-    f = pf.initial_scaled_forces(torch.as_tensor(pts, dtype=F64), height, band, floor).numpy()
+    f = physics_model.initial_scaled_forces(
+        torch.as_tensor(pts, dtype=F64), height, band, floor
+    ).numpy()
     assert f.shape == (len(z), 8, 3)
     assert (f[..., :2] == 0).all()
     for t, zt in enumerate(z):
@@ -346,7 +369,7 @@ def test_contact_forces_are_unilateral_for_any_parameters():
     plain = evaluate(kv, tg, hermite_basis(knot_frames(n, 8)))
     assert plain[..., 2].min() < -0.05
     # ... the contact forces (softplus of the spline) do not, here and for any parameters.
-    forces = pf.ContactForces(step, 8, 30.0)
+    forces = physics_model.ContactForces(step, 8, 30.0)
     with torch.no_grad():
         assert (forces()[..., 2] >= 0).all()
         rng = np.random.default_rng(7)
@@ -374,8 +397,8 @@ def test_contact_forces_reproduce_smooth_initial_forces_for_any_parameter_scale(
     )
     smooth[..., 0] = 0.1 * torch.cos(2 * math.pi * t / n)[:, None]
     smooth[..., 1] = -0.05
-    unit = pf.ContactForces(smooth, 8, 1.0)
-    scaled = pf.ContactForces(smooth, 8, 30.0)
+    unit = physics_model.ContactForces(smooth, 8, 1.0)
+    scaled = physics_model.ContactForces(smooth, 8, 30.0)
     with torch.no_grad():
         f1, f30 = unit(), scaled()
     assert (f1 - smooth).abs().max() < 5e-3  # 5 knots per period of the sine
@@ -388,7 +411,7 @@ def test_contact_forces_reproduce_smooth_initial_forces_for_any_parameter_scale(
     const[..., 2] = torch.linspace(0.2, 2.0, 8, dtype=F64)
     const[..., 0] = 0.3
     with torch.no_grad():
-        assert (pf.ContactForces(const, 8, 30.0)() - const).abs().max() < 1e-12
+        assert (physics_model.ContactForces(const, 8, 30.0)() - const).abs().max() < 1e-12
 
 
 def test_the_physics_terms_see_scaled_forces_and_the_configured_constants():
@@ -403,9 +426,11 @@ def test_the_physics_terms_see_scaled_forces_and_the_configured_constants():
     scaled[..., 2] = 2.0
     scaled[:, 0] = torch.tensor([0.0, 6.0, 8.0], dtype=F64)  # |f~| = 10 > 8 (the cap)
     scaled[:, 4:] = torch.tensor([0.02, 0.0, 0.1], dtype=F64)  # light, inside the cone
-    phys = pf.PhysicsModel(model, pf.ContactForces(scaled, 8, 30.0))
+    phys = physics_model.PhysicsModel(model, physics_model.ContactForces(scaled, 8, 30.0))
     weights = {k: 1.0 for k in pf.PHYSFIT_WEIGHT_KEYS}
-    loss = pf.PhysfitLoss(_kin_loss(model), weights, FPS, k1=5.0, k2=1.0, mu=0.5, k_margin_m=0.01)
+    loss = physics_model.PhysfitLoss(
+        _kin_loss(model), weights, FPS, k1=5.0, k2=1.0, mu=0.5, k_margin_m=0.01
+    )
     with torch.no_grad():
         st = loss.state(phys)
         terms = loss.physics_terms(st)
@@ -435,10 +460,10 @@ def _tiny_fit(n: int = 12, on_ground: bool = False, zero_forces: bool = False, s
     beta0 = torch.tensor([0.01, -0.02], dtype=F64)
     if on_ground:
         with torch.no_grad():
-            m = kf.KinematicModel(base, ss, beta0, 1.0)()
+            m = motion_model.KinematicModel(base, ss, beta0, 1.0)()
             lowest = contact_points(m.joints, m.global_quat, m.bone_lengths)[..., 2].min(-1)
         base.root_pos[:, 2] -= lowest.values
-    model = kf.KinematicModel(base, ss, beta0, 1.05)
+    model = motion_model.KinematicModel(base, ss, beta0, 1.05)
     rng = np.random.default_rng(seed + 10)
     if not on_ground:  # random spline offsets (on the ground: the base motion itself)
         with torch.no_grad():
@@ -448,8 +473,8 @@ def _tiny_fit(n: int = 12, on_ground: bool = False, zero_forces: bool = False, s
     with torch.no_grad():
         m = model()
         points = contact_points_world(m.joints, m.global_quat, body_params(m.bone_lengths))
-    init = pf.initial_scaled_forces(points, 0.25, 0.03)
-    forces = pf.ContactForces(init, 4, 30.0)
+    init = physics_model.initial_scaled_forces(points, 0.25, 0.03)
+    forces = physics_model.ContactForces(init, 4, 30.0)
     if zero_forces:
         _set_raw_normal(forces, -1000.0)  # softplus underflows: exactly zero
     else:
@@ -462,9 +487,11 @@ def _tiny_fit(n: int = 12, on_ground: bool = False, zero_forces: bool = False, s
     )
     # every term on, the (default-off) ground prior too, so each one's gradient is checked
     kin_weights = {**kf.DEFAULT_CONFIG["weights"], "w_ground": 1000.0}
-    kin_loss = kf.KinfitLoss(det, kin_weights, FPS, ss, _prior())
+    kin_loss = kinematic_loss.KinematicLoss(det, kin_weights, FPS, ss, _prior())
     weights = {k: 1.0 + v for k, v in pf.DEFAULT_PHYSICS_WEIGHTS.items()}
-    return pf.PhysicsModel(model, forces), pf.PhysfitLoss(kin_loss, weights, FPS)
+    return physics_model.PhysicsModel(model, forces), physics_model.PhysfitLoss(
+        kin_loss, weights, FPS
+    )
 
 
 @pytest.mark.parametrize(
@@ -520,7 +547,7 @@ def test_the_gradient_matches_central_differences_along_random_directions():
     h = 1e-5 agrees to ~1e-9 here)."""
     model, loss = _tiny_fit(seed=3)
     no_kin = {k: 0.0 for k in loss.kin_loss.weights}
-    physics_only = pf.PhysfitLoss(
+    physics_only = physics_model.PhysfitLoss(
         dataclasses.replace(loss.kin_loss, weights=no_kin), loss.weights, FPS
     )
     groups = {
@@ -593,7 +620,7 @@ def test_the_cached_force_warmup_gives_the_uncached_warmup_result():
     for cached in (True, False):
         model, loss, held = _held_and_full(7, "paper")
         fn = held if cached else (lambda loss=loss, model=model: loss(model))
-        res = kf.run_lbfgs(model, fn, 15, term_names=pf.TERMS)
+        res = lbfgs.run_lbfgs(model, fn, 15, term_names=pf.TERMS)
         runs.append((res, [p.detach().clone() for p in model.forces.parameters()]))
     (r_c, p_c), (r_u, p_u) = runs
     assert r_c.iterations == r_u.iterations == 15
@@ -609,21 +636,22 @@ def test_the_cached_force_warmup_gives_the_uncached_warmup_result():
 def test_fit_physics_warms_up_with_the_held_motion_loss(monkeypatch):
     """fit_physics runs its force warm-up on ``PhysfitLoss.held_motion`` (the cached loss)."""
     calls = []
-    original = pf.PhysfitLoss.held_motion
+    original = physics_model.PhysfitLoss.held_motion
 
     def spy(self, model):
         calls.append(model)
         return original(self, model)
 
-    monkeypatch.setattr(pf.PhysfitLoss, "held_motion", spy)
+    monkeypatch.setattr(physics_model.PhysfitLoss, "held_motion", spy)
     ss = _shape_space()
     base = _base_motion(12, 0)
     gt = _ground_truth(base, ss, np.array([0.02, 0.05]), seed=1)
     det = _detections(gt.joints, confidence=0.9)
     beta0 = torch.tensor([0.01, -0.02], dtype=F64)
     cfg = {"iterations": 2, "force_warmup_iterations": 3, "progress": False}
-    res = pf.fit_physics(base, det, ss, _prior(), FPS, cfg, {"progress": False},
-                         beta0=beta0, scale0=1.0)  # fmt: skip
+    kin_cfg = kinematic_settings.resolve_config({"progress": False})
+    choices = starting_point.KinfitChoices(beta0, 1.0, beta0.clone(), kin_cfg)
+    res = pf.fit_physics(base, det, ss, _prior(), FPS, cfg, kinfit=choices)
     assert len(calls) == 1
     assert res.info["warmup_iterations"] == 3
 
@@ -635,7 +663,7 @@ def test_with_the_physics_weights_at_zero_the_loss_is_the_kinematic_loss():
     model, loss = _tiny_fit(seed=1)
     zero = {k: 0.0 for k in pf.PHYSFIT_WEIGHT_KEYS}
     assert zero["w_dynamics"] == 0.0 and len(zero) == len(pl.PHYSICS_TERMS)
-    physics = pf.PhysfitLoss(loss.kin_loss, zero, FPS)
+    physics = physics_model.PhysfitLoss(loss.kin_loss, zero, FPS)
     with torch.no_grad():
         total, weighted = physics(model)
         kin_total, kin_weighted = loss.kin_loss(model.kin)
@@ -841,7 +869,9 @@ def test_config_yaml_schema_and_defaults_have_the_same_physfit_keys():
     )
     assert set(config["kinematic_weights"]) == set(pf.DEFAULT_CONFIG["kinematic_weights"])
     # The schema allows overriding any kinfit weight.
-    assert set(props["kinematic_weights"]["properties"]) == set(kf.KINFIT_WEIGHT_KEYS)
+    assert set(props["kinematic_weights"]["properties"]) == set(
+        kinematic_settings.KINFIT_WEIGHT_KEYS
+    )
     assert set(props["init"]["enum"]) == {"kinfit", "smooth"}
     assert set(props["fd_scheme"]["enum"]) == {"paper", "central"}
     assert pf.resolve_config(config) == pf.resolve_config({})

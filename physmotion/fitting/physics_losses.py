@@ -38,19 +38,16 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from physmotion.body.contacts import FRICTION_MU, NUM_CONTACTS
 from physmotion.body.rotations import Tensor
 from physmotion.dynamics.rnea import GRAVITY
 
-N_CONTACTS = 8
-"""Contact points: 4 bottom corners per foot box (physmotion.body.contacts)."""
-
 K1 = 10.0
 K2 = 3.0
-MU = 1.0
 FORCE_EPS = 1e-6
 """Added to squared force norms before the square root (scaled units^2)."""
 
-CAP_SCALED = float(N_CONTACTS)
+CAP_SCALED = float(NUM_CONTACTS)
 """The force cap ``||f|| <= m g`` in scaled units (``f~ = f / (m g / 8)``)."""
 
 PHYSICS_TERMS: tuple[str, ...] = ("dynamics", "e", "edot", "pen", "mu", "cap")
@@ -71,7 +68,7 @@ TERM_UNITS: dict[str, str] = {
 
 def force_unit(total_mass: Tensor, gravity: float = GRAVITY) -> Tensor:
     """``m g / 8`` (N): the force of one contact point carrying an eighth of the body weight."""
-    return total_mass * gravity / N_CONTACTS
+    return total_mass * gravity / NUM_CONTACTS
 
 
 def unilateral_forces(raw: Tensor) -> Tensor:
@@ -126,7 +123,7 @@ def penetration_loss(points: Tensor, margin_m: float = 0.0) -> Tensor:
     return (depth * depth).sum(-1).mean()
 
 
-def friction_loss(scaled: Tensor, mu: float = MU, eps: float = FORCE_EPS) -> Tensor:
+def friction_loss(scaled: Tensor, mu: float = FRICTION_MU, eps: float = FORCE_EPS) -> Tensor:
     """``mean_t sum_i max(||f~_t|| - mu f~_n, 0)^2`` for (T, N, 3) scaled forces (z normal)."""
     tangential = torch.sqrt((scaled[..., :2] ** 2).sum(-1) + eps)
     excess = torch.relu(tangential - float(mu) * scaled[..., 2])

@@ -239,6 +239,13 @@ def fit_knots(
     return sol[0], sol[1]
 
 
+def spline_approximation(values: Tensor, knot_every: int = KNOT_EVERY) -> Tensor:
+    """(T, ...) the least-squares spline (``fit_knots(method="lstsq")``) of (T, ...) values."""
+    kv, tg = fit_knots(values, knot_every, method="lstsq")
+    basis = hermite_basis(knot_frames(values.shape[0], knot_every), dtype=values.dtype)
+    return evaluate(kv, tg, basis)
+
+
 def moved_knots(knots: Tensor, interval_log_scale: Tensor) -> Tensor:
     """(K,) knot times with interval ``i`` scaled by ``exp(u_i)``, then all intervals rescaled so
     that the first and last knot stay where they are (the paper's knot timings ``Delta t_i``).
