@@ -330,6 +330,24 @@ def test_stage_writes_the_motion_splines_and_loss_history(tmp_path):
     assert after.mean() < before.mean()
 
 
+@pytest.mark.parametrize("center", ["detections", "mean"])
+def test_stage_stores_the_shape_prior_centre_it_used(tmp_path, center):
+    """``shape/beta_prior_center``: the detected body (the synthetic subject's beta, 0.02 and
+    0.05, up to the 1 cm keypoint noise) or the mean body (0), in float64."""
+    paths, _ = _write_inputs(tmp_path)
+    out, res = _run(paths, tmp_path, iterations=2, beta_prior_center=center)
+    with h5py.File(out) as f:
+        stored = f["shape/beta_prior_center"]
+        assert stored.dtype == np.float64 and stored.attrs["units"].startswith("1")
+        stored = stored[()]
+    if center == "mean":
+        assert (stored == 0.0).all()
+    else:
+        np.testing.assert_allclose(stored, [0.02, 0.05], atol=0.02)
+        np.testing.assert_array_equal(stored, res.info["beta_init"])  # the fit's start body
+    np.testing.assert_array_equal(stored, res.beta_prior_center)
+
+
 def test_all_low_confidence_detections_are_a_clear_error_and_write_nothing(tmp_path):
     def low(kp2d, kp3d, conf):
         return kp2d, kp3d, np.full_like(conf, 0.1)

@@ -1,15 +1,17 @@
-"""The physics fit (physmotion/fitting/physfit.py; paper 3.3.1-3.3.3, eq. 1-6): dynamic consistency
-at
-a dynamically consistent truth (a ballistic phase, standing still) against an independent centre
-of mass, the initial and unilateral contact forces, gradients (finite, and against central
-differences), the stage artifact, the ``init: smooth`` ablation, the config, bad detections,
-and the reduction to the kinematic loss with the physics weights at zero."""
+"""The physics fit (physmotion/fitting/physfit.py, physics_model.py; paper 3.3.1-3.3.3, eq. 1-6):
+dynamic consistency at a dynamically consistent truth (a ballistic phase, standing still)
+against an independent centre of mass, the initial and unilateral contact forces, gradients
+(finite, and against central differences), the stage artifact and what it reads from
+kinfit.h5, the ``init: smooth`` ablation, the config, bad detections, and the reduction to the
+kinematic loss with the physics weights at zero."""
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import os
+import shutil
 
 import h5py
 import numpy as np
@@ -790,6 +792,70 @@ def test_stage_writes_forces_contacts_residual_and_loss_history(stage):
     if supported.any():
         total = init[supported, :, 2].sum(-1) / (float(art.attrs["body_mass_kg"]) * GRAVITY)
         assert np.median(total) == pytest.approx(1.0, abs=0.2)
+
+
+def _beta_term(kinfit_path, ss_path, center, w_beta):
+    """The weighted shape prior at physfit's start, in closed form: kinfit's beta against
+    ``center`` in units of the shape space's prior standard deviations."""
+    beta = Artifact(kinfit_path).read("shape/beta")
+    std = Artifact(ss_path).read("shape/prior_std")
+    return w_beta * float((((beta - center) / std) ** 2).sum())
+
+
+def _kinfit_copy(paths, tmp_path, **datasets):
+    """A copy of the stage's kinfit.h5 with ``datasets`` replaced (None: deleted)."""
+    copy = tmp_path / "kinfit.h5"
+    shutil.copy(paths["kinfit"], copy)
+    with h5py.File(copy, "r+") as f:
+        for name, value in datasets.items():
+            if value is None:
+                del f[name]
+            else:
+                f[name][...] = value
+    return copy
+
+
+def test_physfit_takes_the_shape_prior_centre_from_kinfit_h5(stage, tmp_path):
+    """The start's beta term is measured from the stored centre, not recomputed: a planted
+    centre moves it exactly as the closed form says."""
+    paths, _ = stage
+    w_beta = kinematic_settings.DEFAULT_CONFIG["weights"]["w_beta"]
+    stored = Artifact(paths["kinfit"]).read("shape/beta_prior_center")
+    start = Artifact(paths["physfit"]).read("loss/beta")[0]
+    assert start == pytest.approx(_beta_term(paths["kinfit"], paths["ss"], stored, w_beta), 1e-9)
+    planted = stored + np.array([0.05, -0.1])
+    out = tmp_path / "physfit.h5"
+    _physfit(paths, _kinfit_copy(paths, tmp_path, **{"shape/beta_prior_center": planted}), out)
+    start = Artifact(out).read("loss/beta")[0]
+    assert start == pytest.approx(_beta_term(paths["kinfit"], paths["ss"], planted, w_beta), 1e-9)
+
+
+def test_physfit_uses_kinfit_h5s_settings_and_warns_about_other_ones(stage, tmp_path, caplog):
+    paths, _ = stage
+    out = tmp_path / "physfit.h5"
+    other = {**KINFIT_FAST, "weights": {"w_beta": 7.0}}
+    with caplog.at_level(logging.WARNING):
+        pf.make_physfit_artifact(
+            paths["kinfit"], paths["keypoints"], paths["ss"], paths["prior"], out, PHYSFIT_FAST,
+            other, log=logging.getLogger("test_physfit"),
+        )  # fmt: skip
+    assert "kinfit.weights differ" in caplog.text
+    art = Artifact(out)
+    assert art.config["kinfit"] == Artifact(paths["kinfit"]).config  # the settings it used
+    w_beta = kinematic_settings.DEFAULT_CONFIG["weights"]["w_beta"]
+    stored = Artifact(paths["kinfit"]).read("shape/beta_prior_center")
+    assert art.read("loss/beta")[0] == pytest.approx(
+        _beta_term(paths["kinfit"], paths["ss"], stored, w_beta), rel=1e-9
+    )
+
+
+def test_a_kinfit_h5_without_the_prior_centre_asks_for_a_kinfit_rerun(stage, tmp_path):
+    paths, _ = stage
+    old = _kinfit_copy(paths, tmp_path, **{"shape/beta_prior_center": None})
+    out = tmp_path / "physfit.h5"
+    with pytest.raises(InputError, match=r"shape/beta_prior_center.*re-run the kinfit stage"):
+        _physfit(paths, old, out)
+    assert not out.exists()
 
 
 # --- 6. the ablation init: smooth and mismatched inputs -------------------------------------
