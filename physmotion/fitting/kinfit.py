@@ -153,6 +153,8 @@ def kinfit_datasets(res: KinfitResult) -> dict[str, tuple[np.ndarray, str]]:
         datasets[f"spline/{name}/knot_values"] = (values, vu)
         datasets[f"spline/{name}/tangents"] = (tangents, tu)
     datasets.update(loss_datasets(res.optim.history, TERM_UNITS))
+    # what the physics fit reads instead of recomputing it (docs/artifacts.md)
+    datasets[PRIOR_CENTER] = (res.beta_prior_center, "1: the shape prior's centre (0: mean body)")
     return datasets
 
 
@@ -197,8 +199,6 @@ def make_kinfit_artifact(
     datasets.update(camera_datasets(inp.camera_source))
     if cfg["body"] == "detected":  # the one-body space beta is relative to (for physfit)
         datasets["shape/personal_mean"] = (inp.shape_space.mean, "m: kinfit.body detected")
-    # what the physics fit reads instead of recomputing it (docs/artifacts.md)
-    datasets[PRIOR_CENTER] = (res.beta_prior_center, "1: the shape prior's centre (0: mean body)")
     spline_keys = [k for k in datasets if k.startswith("spline/") and k != "spline/knots"]
     write_artifact(
         out_path,

@@ -161,6 +161,11 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
     return cfg
 
 
+# ---------------------------------------------------------------------------------------------
+# The fit of one chunk
+# ---------------------------------------------------------------------------------------------
+
+
 @dataclass
 class PhysfitResult:
     """The fitted motion and forces (float64 numpy) and the fit's record."""

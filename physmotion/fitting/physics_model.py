@@ -44,6 +44,10 @@ from physmotion.fitting.losses import weighted_sum
 from physmotion.fitting.motion_model import KinematicModel, Motion
 from physmotion.fitting.splines import HermiteSpline, fit_knots, knot_frames
 
+# ---------------------------------------------------------------------------------------------
+# Contact forces
+# ---------------------------------------------------------------------------------------------
+
 
 def initial_scaled_forces(
     points: Tensor, height_m: float, band_m: float, floor: float = 0.05
@@ -80,6 +84,11 @@ class ContactForces(torch.nn.Module):
     def forward(self) -> Tensor:
         """(T, 8, 3) scaled forces ``f~`` (normal >= 0 at every frame)."""
         return pl.unilateral_forces(self.spline() * self.param_scale)
+
+
+# ---------------------------------------------------------------------------------------------
+# The model and its loss
+# ---------------------------------------------------------------------------------------------
 
 
 class PhysicsModel(torch.nn.Module):
