@@ -38,14 +38,15 @@ just before the stage, after imports). Single runs, no repeats: a full run takes
 load average is printed because the machine may be shared; on 2 cores, another busy process
 makes 2 torch threads wait for each other at every op, and the timings are not comparable.
 
-**``--profile STAGE``** runs the pipeline with ``--profile-iterations`` iterations for kinfit
-and physfit (physfit: a 5-iteration warm-up), the chosen stage under cProfile, and prints its
-top functions by own time and the cumulative time of physmotion's functions; then, on the same
-chunk, the cost of one evaluation of the stage's loss split by pieces: forward only and
-forward + backward, each piece as its marginal cost over the motion model alone (the fastest
-of ``--repeats`` calls: on a shared machine the minimum estimates the cost without
-contention); and torch.profiler's table of the tensor ops (forward and backward) that one
-evaluation spends its time in. pyinstrument is not used (not a project requirement).
+**``--profile STAGE``** (``benchmarks/fit_profile.py``) runs the pipeline with
+``--profile-iterations`` iterations for kinfit and physfit (physfit: a 5-iteration warm-up),
+the chosen stage under cProfile, and prints its top functions by own time and the cumulative
+time of physmotion's functions; then, on the same chunk, the cost of one evaluation of the
+stage's loss split by pieces: forward only and forward + backward, each piece as its marginal
+cost over the motion model alone (the fastest of ``--repeats`` calls: on a shared machine the
+minimum estimates the cost without contention); and torch.profiler's table of the tensor ops
+(forward and backward) that one evaluation spends its time in. pyinstrument is not used (not a
+project requirement).
 """
 
 from __future__ import annotations
@@ -53,12 +54,9 @@ from __future__ import annotations
 import argparse
 import cProfile
 import datetime
-import io
-import math
 import multiprocessing as mp
 import os
 import platform
-import pstats
 import resource
 import sys
 import tempfile
@@ -68,12 +66,14 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from fit_profile import breakdown, fmt, markdown_table, print_profile, profile_tables
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_S = 60.0
 DEFAULT_BVH = REPO.parent / "shared/data/cmu_mocap/daz_retarget_24fps_more/40_02.bvh"
 DEFAULT_SKELETON = "daz"
 PROFILE_WARMUP_ITERATIONS = 5
+STAGES = ("ingest", "keypoints", "ik", "smooth", "kinfit", "physfit")
 METADATA = {
     "dataset": "bench",
     "subject": "bench",
@@ -239,8 +239,8 @@ def _worker(task: dict[str, Any]) -> dict[str, Any]:
         "import_s": import_s,
     }
     if profiler is not None:
-        out["profile"] = _profile_tables(profiler, int(task.get("top", 25)))
-        out["breakdown"], out["ops"] = _breakdown(
+        out["profile"] = profile_tables(profiler, int(task.get("top", 25)))
+        out["breakdown"], out["ops"] = breakdown(
             task["stage"], task["kwargs"], int(task["repeats"]), int(task.get("top", 25))
         )
     return out
@@ -250,290 +250,6 @@ def run_stage(task: dict[str, Any]) -> dict[str, Any]:
     """``_worker(task)`` in a fresh spawned process (its peak memory is its own)."""
     with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as ex:
         return ex.submit(_worker, task).result()
-
-
-# ---------------------------------------------------------------------------------------------
-# Profile and per-piece costs of one evaluation
-# ---------------------------------------------------------------------------------------------
-
-
-def _short(key: tuple[str, int, str]) -> str:
-    file, line, name = key
-    if file == "~":
-        return name  # a builtin or C function
-    p = Path(file)
-    parts = p.parts
-    if "physmotion" in parts:
-        rel = "/".join(parts[parts.index("physmotion") :])
-    elif "torch" in parts:
-        rel = "/".join(parts[len(parts) - 1 - parts[::-1].index("torch") :])
-    else:
-        rel = p.name
-    return f"{rel}:{line}({name})"
-
-
-def _profile_tables(profiler: cProfile.Profile, top: int) -> str:
-    stats = pstats.Stats(profiler, stream=io.StringIO())
-    total = max(stats.total_tt, 1e-12)  # type: ignore[attr-defined]
-    rows = [
-        (key, nc, tt, ct)
-        for key, (_cc, nc, tt, ct, _callers) in stats.stats.items()  # type: ignore[attr-defined]
-    ]
-    buf = io.StringIO()
-    buf.write(f"cProfile: {total:.1f} s profiled in all\n\n")
-    buf.write("top functions by own time (tottime):\n\n")
-    buf.write(f"| {'function':<72} | {'calls':>8} | {'own s':>7} | {'own %':>5} | {'cum s':>7} |\n")
-    buf.write(f"|{'-' * 74}|{'-' * 10}|{'-' * 9}|{'-' * 7}|{'-' * 9}|\n")
-    for key, nc, tt, ct in sorted(rows, key=lambda r: -r[2])[:top]:
-        buf.write(
-            f"| {_short(key)[:72]:<72} | {nc:8d} | {tt:7.2f} | {100 * tt / total:5.1f} | "
-            f"{ct:7.2f} |\n"
-        )
-    buf.write("\nphysmotion functions by cumulative time (cumtime, includes what they call):\n\n")
-    buf.write(f"| {'function':<72} | {'calls':>8} | {'cum s':>7} | {'cum %':>5} |\n")
-    buf.write(f"|{'-' * 74}|{'-' * 10}|{'-' * 9}|{'-' * 7}|\n")
-    ours = [r for r in rows if "physmotion" in Path(r[0][0]).parts]
-    for key, nc, _tt, ct in sorted(ours, key=lambda r: -r[3])[:top]:
-        buf.write(f"| {_short(key)[:72]:<72} | {nc:8d} | {ct:7.2f} | {100 * ct / total:5.1f} |\n")
-    return buf.getvalue()
-
-
-def _op_table(fn, params, top: int, calls: int = 2) -> str:
-    """torch.profiler's ops by own (self) CPU time over ``calls`` forward + backward calls
-    of ``fn`` (a markdown table): which tensor ops the evaluation's time goes to, backward
-    ops included (their names end in ``Backward0``)."""
-    from torch.profiler import ProfilerActivity, profile
-
-    def once() -> None:
-        for p in params:
-            p.grad = None
-        fn().backward()
-
-    once()  # warm-up
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(calls):
-            once()
-    events = [e for e in prof.key_averages() if e.key != "ProfilerStep*"]
-    total = sum(e.self_cpu_time_total for e in events) or 1.0
-    rows = [
-        [
-            e.key[:48],
-            str(e.count // calls),
-            f"{e.self_cpu_time_total / 1e3 / calls:.1f}",
-            f"{100 * e.self_cpu_time_total / total:.1f}",
-        ]
-        for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:top]
-    ]
-    head = (
-        f"torch ops of one evaluation (forward + backward), {total / 1e3 / calls:.0f} ms of own "
-        f"op time per evaluation (profiler overhead included), {len(events)} distinct ops, "
-        f"{sum(e.count for e in events) // calls} op calls:\n\n"
-    )
-    return head + markdown_table(["op", "calls", "own ms", "own %"], rows)
-
-
-def _min_ms(fn, repeats: int) -> float:
-    """The fastest of ``repeats`` timed calls of ``fn`` after one warm-up call (ms): on a shared
-    machine the minimum estimates the cost without contention, the median does not."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * min(times)
-
-
-def _motion_scalar(m) -> Any:
-    """A scalar through every output of the motion model (so backward reaches every input)."""
-    return m.joints.sum() + m.local_quat.sum() + m.root_quat.sum() + m.bone_lengths.sum()
-
-
-def _load_fit_inputs(kw: dict[str, Any]):
-    """The stage's inputs, read as make_kinfit_artifact / make_physfit_artifact read them."""
-    from physmotion.fitting.inputs import read_fit_inputs
-    from physmotion.fitting.starting_point import KinfitChoices
-
-    src_path = kw["smooth_path"] if "smooth_path" in kw else kw["start_path"]
-    inp = read_fit_inputs(
-        src_path, kw["keypoints_path"], kw["shape_space_path"], kw["pose_prior_path"], "fit"
-    )
-    extra = {}
-    if "start_path" in kw:  # physfit init: kinfit, with what the kinematic fit chose
-        extra = {"kinfit": KinfitChoices.read(inp.source)}
-    return inp.motion, inp.det, inp.shape_space, inp.pose_prior, inp.fps, extra
-
-
-Row = tuple[str, float, float | None, float, float | None]
-
-
-def _breakdown(stage: str, kw: dict[str, Any], repeats: int, top: int) -> tuple[list[Row], str]:
-    """One evaluation of the stage's loss on this chunk, split by pieces: rows (piece,
-    forward ms, its marginal ms, forward + backward ms, its marginal ms), each the fastest of
-    ``repeats`` calls (:func:`_min_ms`); and the torch ops of one evaluation
-    (:func:`_op_table`).
-
-    The models are built from the stage's inputs with the library's own classes, as
-    ``fit_kinematics`` / ``fit_physics`` build them (physfit: ``init: kinfit``, the contact
-    forces at their initial values). A marginal is (the motion model + the piece) minus the
-    motion model alone.
-    """
-    import logging
-
-    import torch
-
-    from physmotion.body.mass import body_params, contact_points_world
-    from physmotion.dynamics.finite_differences import finite_differences
-    from physmotion.dynamics.rnea import root_residual
-    from physmotion.fitting import physics_losses as pl
-    from physmotion.fitting.kinematic_settings import resolve_config as kin_resolve
-    from physmotion.fitting.losses import smoothness_terms
-    from physmotion.fitting.physfit import prepare_physics
-    from physmotion.fitting.starting_point import prepare_fit
-
-    init, det, space, prior, fps, extra = _load_fit_inputs(kw)
-    log = logging.getLogger("physmotion.benchmark")
-    if stage == "physfit":
-        prob = prepare_physics(
-            init,
-            det,
-            space,
-            prior,
-            fps,
-            kw.get("physfit_config"),
-            None if extra else kw.get("kinfit_config"),
-            **extra,
-            log=log,
-            desc="breakdown",
-        )
-        kin_model, kin_loss = prob.model.kin, prob.loss.kin_loss
-    else:
-        kin_cfg = kin_resolve(kw.get("kinfit_config"))
-        setup = prepare_fit(init, det, space, prior, fps, kin_cfg, log, "breakdown")
-        kin_model, kin_loss = setup.model, setup.loss
-    kin_params = list(kin_model.parameters())
-    rows: list[Row] = []
-
-    def measure(name: str, fn, params, base: tuple[float, float] | None = None):
-        def forward() -> None:
-            with torch.no_grad():
-                fn()
-
-        def forward_backward() -> None:
-            for p in params:
-                p.grad = None
-            fn().backward()
-
-        f, b = _min_ms(forward, repeats), _min_ms(forward_backward, repeats)
-        if base is None:
-            rows.append((name, f, None, b, None))
-        else:
-            rows.append((name, f, f - base[0], b, b - base[1]))
-        return f, b
-
-    def motion_only():
-        return _motion_scalar(kin_model())
-
-    def kin_term(name: str):
-        def fn():
-            m = kin_model()
-            return _motion_scalar(m) + kin_loss.terms(m, kin_model.scale, kin_model.beta)[name]
-
-        return fn
-
-    def smoothness():
-        m = kin_model()
-        s = smoothness_terms(m.local_quat, m.joints, fps)
-        return _motion_scalar(m) + s["thetaacc"] + s["pacc"]
-
-    threads = torch.get_num_threads()
-
-    def one_thread(fn):
-        def run():
-            torch.set_num_threads(1)
-            try:
-                return fn()
-            finally:
-                torch.set_num_threads(threads)
-
-        return run
-
-    if stage == "kinfit":
-        measure("evaluation (as the fit runs it)", lambda: kin_loss(kin_model)[0], kin_params)
-        if threads > 1:
-            measure(
-                "evaluation, 1 torch thread", one_thread(lambda: kin_loss(kin_model)[0]), kin_params
-            )
-        base = measure("motion model: splines + forward kinematics", motion_only, kin_params)
-        for name in ("2d", "3d", "gmm"):
-            measure(f"  + term {name}", kin_term(name), kin_params, base)
-        measure("  + terms thetaacc + pacc", smoothness, kin_params, base)
-        return rows, _op_table(lambda: kin_loss(kin_model)[0], kin_params, top)
-
-    model, loss = prob.model, prob.loss
-    forces = model.forces
-    all_params, force_params = list(model.parameters()), list(forces.parameters())
-    measure("evaluation, joint fit (as run)", lambda: loss(model)[0], all_params)
-    if threads > 1:
-        measure(
-            "evaluation, joint fit, 1 torch thread", one_thread(lambda: loss(model)[0]), all_params
-        )
-
-    # The force warm-up: the motion's parameters are held (requires_grad False), as
-    # fit_physics does; "cached" computes everything that depends on the motion alone once.
-    for p in kin_params:
-        p.requires_grad_(False)
-    measure("evaluation, force warm-up, uncached", lambda: loss(model)[0], force_params)
-    warmup_cached = loss.held_motion(model)
-    measure(
-        "evaluation, force warm-up, motion cached (as run)",
-        lambda: warmup_cached()[0],
-        force_params,
-    )
-    for p in kin_params:
-        p.requires_grad_(True)
-
-    def body_points():
-        m = kin_model()
-        body = body_params(m.bone_lengths)
-        return _motion_scalar(m) + contact_points_world(m.joints, m.global_quat, body).sum()
-
-    def fd_only():
-        m = kin_model()
-        d = finite_differences(m.root_pos, m.root_quat, m.local_quat, fps)
-        return _motion_scalar(m) + d.v.sum() + d.a.sum()
-
-    def dynamics():
-        m = kin_model()
-        body = body_params(m.bone_lengths)
-        d = finite_differences(m.root_pos, m.root_quat, m.local_quat, fps)
-        f = forces() * pl.force_unit(body.mass.sum())
-        r = root_residual(
-            d.root_pos, d.root_quat, d.local_quat, d.v, d.a, f[1:-1], body, validate=False
-        ).per_kg
-        return _motion_scalar(m) + pl.dynamics_loss(r)
-
-    def contacts_pen():
-        m = kin_model()
-        body = body_params(m.bone_lengths)
-        pts = contact_points_world(m.joints, m.global_quat, body)
-        ct = pl.contact_terms(pts, pl.contact_variable(forces()), fps)
-        return _motion_scalar(m) + ct["e"] + ct["edot"] + pl.penetration_loss(pts)
-
-    def force_terms():
-        scaled = forces()
-        return pl.friction_loss(scaled) + pl.force_cap_loss(scaled)
-
-    base = measure("motion model: splines + forward kinematics", motion_only, all_params)
-    for name in ("2d", "3d", "gmm"):
-        measure(f"  + term {name}", kin_term(name), all_params, base)
-    measure("  + terms thetaacc + pacc", smoothness, all_params, base)
-    measure("  + body model + contact points", body_points, all_params, base)
-    measure("  + finite differences (v, a)", fd_only, all_params, base)
-    measure("  + dynamics: body, FD, forces, root residual", dynamics, all_params, base)
-    measure("  + contact terms e, edot, pen (+ forces)", contacts_pen, all_params, base)
-    measure("forces spline + friction + cap alone", force_terms, force_params)
-    return rows, _op_table(lambda: loss(model)[0], all_params, top)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -596,23 +312,6 @@ def git_version() -> str:
     return sha + ("+dirty" if dirty else "")
 
 
-def _fmt(x: float | None, spec: str) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
-
-
-def markdown_table(header: list[str], rows: list[list[str]]) -> str:
-    """A markdown table, the first column left-aligned, the others right-aligned."""
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        pairs = enumerate(zip(cells, widths, strict=True))
-        out = [c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in pairs]
-        return "| " + " | ".join(out) + " |"
-
-    rule = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-    return "\n".join([line(header), rule, *(line(r) for r in rows)])
-
-
 def stage_rows(
     tasks: list[tuple[str, dict[str, Any]]],
     results: dict[str, dict[str, Any]],
@@ -633,12 +332,12 @@ def stage_rows(
                 "-" if stage == "priors" else str(frames),
                 "+".join(str(x["iterations"]) for x in runs) or "-",
                 "+".join(str(x["evaluations"]) for x in runs) or "-",
-                _fmt(lbfgs_s, ".1f"),
-                _fmt(r["wall_s"], ".1f"),
-                _fmt(1e3 * lbfgs_s / evs if runs and evs else None, ".1f"),
-                _fmt(r["cpu_s"], ".1f"),
-                _fmt(r["peak_rss_mb"], ".0f"),
-                _fmt(plus, ".0f"),
+                fmt(lbfgs_s, ".1f"),
+                fmt(r["wall_s"], ".1f"),
+                fmt(1e3 * lbfgs_s / evs if runs and evs else None, ".1f"),
+                fmt(r["cpu_s"], ".1f"),
+                fmt(r["peak_rss_mb"], ".0f"),
+                fmt(plus, ".0f"),
                 f"{loads[stage][0]:.2f}-{loads[stage][1]:.2f}",
             ]
         )
@@ -650,9 +349,9 @@ def stage_rows(
                         str(frames),
                         str(x["iterations"]),
                         str(x["evaluations"]),
-                        _fmt(x["seconds"], ".1f"),
+                        fmt(x["seconds"], ".1f"),
                         "-",
-                        _fmt(1e3 * x["seconds"] / max(x["evaluations"], 1), ".1f"),
+                        fmt(1e3 * x["seconds"] / max(x["evaluations"], 1), ".1f"),
                         *["-"] * 3,
                         "",
                     ]
@@ -666,7 +365,7 @@ STAGE_HEADER = [
 ]  # fmt: skip
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=2000, help="chunk length (default 2000)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
@@ -681,19 +380,12 @@ def main() -> None:
     ap.add_argument("--profile-iterations", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3, help="--profile: per-piece timing repeats")
     ap.add_argument("--top", type=int, default=25, help="--profile: rows of each table")
-    args = ap.parse_args()
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(args.threads)  # the stage processes inherit it
+    return ap.parse_args()
 
-    cfg = yaml.safe_load((REPO / "config.yaml").read_text())
-    fps = float(cfg["fps"])
-    from physmotion.datasets.ingest import sequence_frame_count
-    from physmotion.workflow.config import dataset_skeleton_options
 
-    bvh, skel_name, note = choose_sequence(args, cfg)
-    skel = dataset_skeleton_options(cfg["datasets"]["cmu"], skel_name)
-    seq_frames = sequence_frame_count(bvh, skel, fps)
-    frames = min(args.frames, seq_frames)
+def fit_configs(args: argparse.Namespace, cfg: dict[str, Any]) -> tuple[dict, dict]:
+    """The ``kinfit`` and ``physfit`` sections of config.yaml with the options' iterations
+    (progress bars off)."""
     kin_cfg = {**cfg["kinfit"], "progress": False}
     phys_cfg = {**cfg["physfit"], "progress": False}
     if args.kinfit_iterations is not None:
@@ -708,19 +400,24 @@ def main() -> None:
         phys_cfg["force_warmup_iterations"] = min(
             PROFILE_WARMUP_ITERATIONS, int(phys_cfg["force_warmup_iterations"])
         )
+    return kin_cfg, phys_cfg
 
-    version = git_version()
-    load0 = os.getloadavg()
-    started = datetime.datetime.now().astimezone()
-    tmp_ctx = tempfile.TemporaryDirectory(prefix="physmotion_fit_") if not args.keep else None
-    root = Path(args.keep) if args.keep else Path(tmp_ctx.name)  # type: ignore[union-attr]
-    chunk = root / "chunk"
-    chunk.mkdir(parents=True, exist_ok=True)
+
+def stage_tasks(
+    args: argparse.Namespace,
+    cfg: dict[str, Any],
+    chunk: dict[str, Any],
+    root: Path,
+    kin_cfg: dict[str, Any],
+    phys_cfg: dict[str, Any],
+) -> tuple[list[tuple[str, dict[str, Any]]], str]:
+    """The stages' (name, keyword arguments) in order, writing into ``root``, and a note on
+    where the priors come from. ``chunk``: ``bvh``, ``skel``, ``frames``, ``fps``."""
+    bvh, fps = chunk["bvh"], chunk["fps"]
+    (root / "chunk").mkdir(parents=True, exist_ok=True)
     name = bvh.name.split(".")[0]
     meta = dict(METADATA, subject="s" + name.split("_")[0], sequence=name)
-    art = {s: str(chunk / f"{s}.h5") for s in ("ingest", "keypoints", "ik", "smooth")}
-    art |= {"kinfit": str(chunk / "kinfit.h5"), "physfit": str(chunk / "physfit.h5")}
-
+    art = {s: str(root / "chunk" / f"{s}.h5") for s in STAGES}
     priors = REPO / "results" / "priors"
     have_priors = all((priors / f).exists() for f in ("shape_space.h5", "pose_prior.h5"))
     tasks: list[tuple[str, dict[str, Any]]] = []
@@ -738,12 +435,12 @@ def main() -> None:
     ingest = {
         "out_path": art["ingest"],
         "source_path": str(bvh),
-        "skeleton_options": skel,
+        "skeleton_options": chunk["skel"],
         "ingest_config": cfg["ingest"],
         "fps": fps,
         "ground_offset_m": float(cfg["datasets"]["cmu"].get("ground_offset_m", 0.0)),
         "chunk_start": 0,
-        "chunk_stop": frames,
+        "chunk_stop": chunk["frames"],
         "min_frames": int(cfg["min_frames"]),
         "metadata": meta,
     }
@@ -770,49 +467,64 @@ def main() -> None:
              **common},
         ),
     ]  # fmt: skip
+    return tasks, priors_note
 
+
+def run_tasks(
+    args: argparse.Namespace, tasks: list[tuple[str, dict[str, Any]]]
+) -> tuple[dict[str, dict[str, Any]], dict[str, tuple[float, float]]]:
+    """Each stage in its own process (:func:`run_stage`): the results and the 1-minute load
+    average before and after each."""
     results: dict[str, dict[str, Any]] = {}
     loads: dict[str, tuple[float, float]] = {}
-    try:
-        for stage, kw in tasks:
-            print(f"# running {stage} ...", file=sys.stderr, flush=True)
-            task = {"stage": stage, "kwargs": kw, "threads": args.threads}
-            if args.profile == stage:
-                task |= {"profile": True, "repeats": args.repeats, "top": args.top}
-            before = os.getloadavg()[0]
-            results[stage] = run_stage(task)
-            loads[stage] = (before, os.getloadavg()[0])
-    finally:
-        if tmp_ctx is not None:
-            tmp_ctx.cleanup()
-    load1 = os.getloadavg()
+    for stage, kw in tasks:
+        print(f"# running {stage} ...", file=sys.stderr, flush=True)
+        task = {"stage": stage, "kwargs": kw, "threads": args.threads}
+        if args.profile == stage:
+            task |= {"profile": True, "repeats": args.repeats, "top": args.top}
+        before = os.getloadavg()[0]
+        results[stage] = run_stage(task)
+        loads[stage] = (before, os.getloadavg()[0])
+    return results, loads
 
+
+def print_header(args, chunk, kin_cfg, phys_cfg, started, version, loads) -> None:
+    """The report's header: the run, the machine, the chunk, the priors, the loads."""
     import torch
 
+    frames, fps = chunk["frames"], chunk["fps"]
     title = "profile run (fewer iterations: not the benchmark)" if args.profile else "benchmark"
     cpu = platform.processor() or platform.machine()
     short = "" if frames == args.frames else f" (fewer than the {args.frames} asked for)"
-    threads = f"{args.threads} torch thread" + ("s" if args.threads != 1 else "")
-    print(f"# fit {title}: one {frames}-frame chunk at {fps:g} fps, {threads}")
+    print(f"# fit {title}: one {frames}-frame chunk at {fps:g} fps, {_threads(args)}")
     print(
         f"# {started:%Y-%m-%d %H:%M %Z}; physmotion git {version}; torch {torch.__version__}; "
         f"{cpu}, {os.cpu_count()} CPUs"
     )
-    print(f"# sequence: {bvh} ({note}), skeleton {skel_name}, {seq_frames} frames at {fps:g} fps;")
+    print(
+        f"# sequence: {chunk['bvh']} ({chunk['note']}), skeleton {chunk['skel_name']}, "
+        f"{chunk['seq_frames']} frames at {fps:g} fps;"
+    )
     print(f"#   frames 0-{frames} used{short}")
-    print(f"# priors: {priors_note}")
+    print(f"# priors: {chunk['priors_note']}")
     print(
         f"# kinfit {kin_cfg['iterations']} iterations; physfit "
         f"{phys_cfg['force_warmup_iterations']} force warm-up + {phys_cfg['iterations']} "
         "iterations (L-BFGS history 100, strong Wolfe, float64)"
     )
+    (l0, l1) = loads
     print(
-        f"# load average (1, 5, 15 min) before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; "
-        f"after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} (with this run's own threads)"
+        f"# load average (1, 5, 15 min) before: {l0[0]:.2f} {l0[1]:.2f} {l0[2]:.2f}; "
+        f"after: {l1[0]:.2f} {l1[1]:.2f} {l1[2]:.2f} (with this run's own threads)"
     )
-    print()
-    print(markdown_table(STAGE_HEADER, stage_rows(tasks, results, loads, frames)))
-    print()
+
+
+def _threads(args: argparse.Namespace) -> str:
+    return f"{args.threads} torch thread" + ("s" if args.threads != 1 else "")
+
+
+def print_summary(args, results, frames: int) -> None:
+    """Below the table: stop reasons, import times, the goal's verdict."""
     stops = "; ".join(
         f"{x['desc'].split(' ')[0]}{' warm-up' if x['desc'].endswith('forces') else ''} "
         f"{x['stop_reason']}"
@@ -830,32 +542,51 @@ def main() -> None:
     verdict = "PASS" if total <= GOAL_S else "FAIL"
     goal_config = frames == 2000 and not args.profile
     print(
-        f"goal: kinfit + physfit on one {frames}-frame chunk, {threads}: "
+        f"goal: kinfit + physfit on one {frames}-frame chunk, {_threads(args)}: "
         f"{total:.1f} s wall (L-BFGS loops {loops:.1f} s) = {total / GOAL_S:.2f} x the "
         f"{GOAL_S:.0f} s goal: {verdict}" + ("" if goal_config else " (not the goal's setting)")
     )
+
+
+def main() -> None:
+    args = parse_args()
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(args.threads)  # the stage processes inherit it
+
+    cfg = yaml.safe_load((REPO / "config.yaml").read_text())
+    fps = float(cfg["fps"])
+    from physmotion.datasets.ingest import sequence_frame_count
+    from physmotion.workflow.config import dataset_skeleton_options
+
+    bvh, skel_name, note = choose_sequence(args, cfg)
+    skel = dataset_skeleton_options(cfg["datasets"]["cmu"], skel_name)
+    seq_frames = sequence_frame_count(bvh, skel, fps)
+    chunk = {
+        "bvh": bvh, "skel": skel, "skel_name": skel_name, "note": note, "fps": fps,
+        "seq_frames": seq_frames, "frames": min(args.frames, seq_frames),
+    }  # fmt: skip
+    kin_cfg, phys_cfg = fit_configs(args, cfg)
+
+    version = git_version()
+    load0 = os.getloadavg()
+    started = datetime.datetime.now().astimezone()
+    tmp_ctx = tempfile.TemporaryDirectory(prefix="physmotion_fit_") if not args.keep else None
+    root = Path(args.keep) if args.keep else Path(tmp_ctx.name)  # type: ignore[union-attr]
+    tasks, chunk["priors_note"] = stage_tasks(args, cfg, chunk, root, kin_cfg, phys_cfg)
+    try:
+        results, loads = run_tasks(args, tasks)
+    finally:
+        if tmp_ctx is not None:
+            tmp_ctx.cleanup()
+    load1 = os.getloadavg()
+
+    print_header(args, chunk, kin_cfg, phys_cfg, started, version, (load0, load1))
+    print()
+    print(markdown_table(STAGE_HEADER, stage_rows(tasks, results, loads, chunk["frames"])))
+    print()
+    print_summary(args, results, chunk["frames"])
     if args.profile:
-        r = results[args.profile]
-        print()
-        print(f"## {args.profile} under cProfile (the iterations of the table above)")
-        print()
-        print(r["profile"])
-        print(
-            f"## one {args.profile} loss evaluation on this chunk by pieces (ms, fastest of "
-            f"{args.repeats}, {threads} unless said)"
-        )
-        print()
-        header = ["piece", "fwd", "fwd marginal", "fwd+bwd", "fwd+bwd marginal"]
-        rows = [
-            [n, _fmt(f, ".1f"), _fmt(fm, ".1f"), _fmt(b, ".1f"), _fmt(bm, ".1f")]
-            for n, f, fm, b, bm in r["breakdown"]
-        ]
-        print(markdown_table(header, rows))
-        print()
-        print("'+' rows: marginal = (motion model + the piece) - (motion model alone); fwd: no")
-        print("autograd; fwd+bwd: forward and backward through a scalar of the piece's outputs.")
-        print()
-        print(f"## {args.profile}: {r['ops']}")
+        print_profile(args.profile, results[args.profile], args.repeats, _threads(args))
 
 
 if __name__ == "__main__":
