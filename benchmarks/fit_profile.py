@@ -114,12 +114,13 @@ def min_ms(fn, repeats: int) -> float:
     """The fastest of ``repeats`` timed calls of ``fn`` after one warm-up call (ms): on a shared
     machine the minimum estimates the cost without contention, the median does not."""
     fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * min(times)
+    return 1e3 * min(_seconds(fn) for _ in range(repeats))
+
+
+def _seconds(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def _load_fit_inputs(kw: dict[str, Any]):

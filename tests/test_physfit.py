@@ -14,42 +14,23 @@ import pytest
 import torch
 import yaml
 from conftest import REPO
-from test_kinfit import (
-    FPS,
-    _base_motion,
-    _detections,
-    _ground_truth,
-    _shape_space,
-    _write_inputs,
+from test_kinfit import FPS, _base_motion, _detections, _ground_truth, _shape_space, _write_inputs
+from test_physics_model import (
+    F64,
+    _one_thread,  # noqa: F401 (the autouse fixture: imported, it applies here too)
+    _prior,
 )
-from test_physics_model import _prior
 
 from physmotion.body.contacts import contact_points
 from physmotion.body.kinematics import forward_kinematics_np
 from physmotion.dynamics.rnea import GRAVITY
 from physmotion.errors import InputError
-from physmotion.fitting import (
-    kinematic_settings,
-    physics_model,
-    starting_point,
-)
+from physmotion.fitting import kinematic_settings, physics_model, starting_point
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting import physfit as pf
 from physmotion.fitting import physics_losses as pl
 from physmotion.fitting.splines import knot_frames
 from physmotion.io.artifacts import Artifact
-
-F64 = torch.float64
-E_Z = torch.tensor([0.0, 0.0, 1.0], dtype=F64)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread, as in the workflow's jobs (small ops are slower on more threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def test_fit_physics_warms_up_with_the_held_motion_loss(monkeypatch):

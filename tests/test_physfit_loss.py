@@ -10,39 +10,20 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_kinfit import (
-    FPS,
-    _base_motion,
-    _detections,
-    _ground_truth,
-    _shape_space,
+from test_kinfit import FPS, _base_motion, _detections, _ground_truth, _shape_space
+from test_physics_model import (
+    F64,
+    _one_thread,  # noqa: F401 (the autouse fixture: imported, it applies here too)
+    _prior,
+    _set_raw_normal,
 )
-from test_physics_model import _prior, _set_raw_normal
 
 from physmotion.body.contacts import contact_points
 from physmotion.body.mass import body_params, contact_points_world
-from physmotion.fitting import (
-    kinematic_loss,
-    lbfgs,
-    motion_model,
-    physics_model,
-)
+from physmotion.fitting import kinematic_loss, lbfgs, motion_model, physics_model
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting import physfit as pf
 from physmotion.fitting import physics_losses as pl
-
-F64 = torch.float64
-E_Z = torch.tensor([0.0, 0.0, 1.0], dtype=F64)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread, as in the workflow's jobs (small ops are slower on more threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 # --- 4. gradients --------------------------------------------------------------------------
 

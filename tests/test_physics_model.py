@@ -13,18 +13,14 @@ import torch
 from test_kinfit import (
     FPS,
     _detections,
+    _one_thread,  # noqa: F401 (the autouse fixture: imported, it applies here too)
     _shape_space,
 )
 
 from physmotion.body.contacts import contact_points
 from physmotion.body.rotations import quat_conj, quat_exp, quat_rotate
 from physmotion.dynamics.rnea import GRAVITY
-from physmotion.fitting import (
-    inputs,
-    kinematic_loss,
-    motion_model,
-    physics_model,
-)
+from physmotion.fitting import inputs, kinematic_loss, motion_model, physics_model
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting import physfit as pf
 from physmotion.fitting.pose_prior import PRIOR_JOINTS, PosePrior
@@ -32,15 +28,6 @@ from physmotion.fitting.splines import evaluate, fit_knots, hermite_basis, knot_
 
 F64 = torch.float64
 E_Z = torch.tensor([0.0, 0.0, 1.0], dtype=F64)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread, as in the workflow's jobs (small ops are slower on more threads)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # --- helpers -----------------------------------------------------------------------------------
