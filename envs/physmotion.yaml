@@ -31,4 +31,5 @@ dependencies:
       - jsonschema==4.26.0
       - pytest==9.2.0
       - ruff==0.17.5
+      - import-linter==2.18
       - pin==4.1.0

@@ -102,3 +102,22 @@ def test_a_planted_upward_import_breaks_the_contracts(tmp_path):
     proc = _lint_imports(tmp_path)
     assert proc.returncode != 0
     assert "physmotion.body.skeleton -> physmotion.fitting.kinfit" in proc.stdout
+
+
+def test_the_contact_model_constants_are_defined_once():
+    names = {"NUM_CONTACTS", "FRICTION_MU", "N_CONTACTS", "MU"}
+    definitions = []
+    for path in _modules():
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = node.targets if isinstance(node, ast.Assign) else []
+            if isinstance(node, ast.AnnAssign):
+                targets = [node.target]
+            definitions += [
+                (str(path.relative_to(REPO)), t.id)
+                for t in targets
+                if isinstance(t, ast.Name) and t.id in names
+            ]
+    assert sorted(definitions) == [
+        ("physmotion/body/contacts.py", "FRICTION_MU"),
+        ("physmotion/body/contacts.py", "NUM_CONTACTS"),
+    ]

@@ -222,7 +222,8 @@ def test_standing_still_with_the_weight_through_the_centre_of_mass_has_zero_resi
         )
         assert (st.contact > 0.5).all()
         assert float(terms["e"]) < 1e-24 and float(terms["edot"]) < 1e-24
-        assert float(terms["pen"]) == 0.0 and float(terms["mu"]) < 1e-9
+        # the corners are on the ground to round-off (above), so is the penalty (1.5e-33 seen)
+        assert float(terms["pen"]) < 1e-24 and float(terms["mu"]) < 1e-9
         assert float(terms["cap"]) == 0.0
 
     # The same weight shared equally (resultant through the centroid of the corners, not the

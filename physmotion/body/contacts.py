@@ -30,11 +30,6 @@ import torch
 
 from physmotion.body.rotations import Tensor, quat_rotate
 
-NUM_CONTACTS = 8
-"""Contact points: the 4 bottom corners of each foot box."""
-FRICTION_MU = 1.0
-"""The friction coefficient of the contact model (paper Table 6: ``mu = 1.0``)."""
-
 ANKLES = (7, 8)
 FOOT_BONES = (9, 10)  # bone index (child joint - 1) of left_foot and right_foot
 BOX_X = (-0.35, 0.35)
