@@ -5,10 +5,9 @@ Reads the Snakemake benchmark files of finished runs ({results}/benchmarks/**/<r
 per-chunk rules, the chunk's frames and fit iterations from its artifacts next to them; fits
 ``cpu_time = a + b * work`` and ``max_rss = c + d * frames`` by least squares per rule (work:
 physmotion.workflow.cluster.work_frames, frames times the fit's iterations relative to the
-default's)
-and prints, per rule, the largest measurements, the fit, and the largest ratios of measured
-to requested (physmotion.workflow.cluster.request): CPU time / runtime, wall time / runtime and
-RSS / mem_mb (below 1: the request covers every measured job).
+default's) and prints, per rule, the largest measurements, the fit, and the largest ratios of
+measured to requested (physmotion.workflow.cluster.request): CPU time / runtime, wall time / runtime
+and RSS / mem_mb (below 1: the request covers every measured job).
 
     python benchmarks/cluster_resources.py [results folder ...]
     # default: results, results/full, results/video, results/video_onnx

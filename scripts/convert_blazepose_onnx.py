@@ -2,9 +2,8 @@
 
 Converts ``pose_detection.tflite`` and ``pose_landmark_full.tflite`` from the installed
 mediapipe wheel with our own converter (:mod:`physmotion.keypoints.detectors.tflite_to_onnx`:
-float16 and sparse
-weights folded into float32 initializers, ops translated one by one), checks each with
-``onnx.checker`` and writes ``pose_detection.onnx`` and ``pose_landmark_full.onnx`` into
+float16 and sparse weights folded into float32 initializers, ops translated one by one), checks each
+with ``onnx.checker`` and writes ``pose_detection.onnx`` and ``pose_landmark_full.onnx`` into
 ``--out-dir`` atomically. Example::
 
     python scripts/convert_blazepose_onnx.py --out-dir results/models

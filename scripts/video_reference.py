@@ -1,8 +1,7 @@
 """Build the independent multi-view reference of the video demo (reference.h5).
 
 Runs BlazePose (physmotion.keypoints.detectors.blazepose) on the three synchronised Pose2Sim views,
-undistorts
-the 2D with the scene calibration, triangulates with a per-view left/right label choice
+undistorts the 2D with the scene calibration, triangulates with a per-view left/right label choice
 (physmotion.cameras.triangulation), and writes, atomically (a temporary file renamed into place):
 
 * ``keypoints3d_world`` (T, 33, 3) m: the BlazePose keypoints in the calibration's world frame

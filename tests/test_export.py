@@ -1,6 +1,5 @@
 """BVH and contact CSV export (physmotion.report.export): the BVH re-read with physmotion.io.bvh
-gives
-the artifact's joints back, the CSV holds the artifact's arrays, the config keys match; the
+gives the artifact's joints back, the CSV holds the artifact's arrays, the config keys match; the
 OpenSim TRC and ground-reaction .mot read back to our world joints and to the contact forces'
 resultant and moment, in the TRC source's frame where the chunk has one."""
 

@@ -1,7 +1,6 @@
 """Estimated vs measured ground reaction forces (physmotion.evaluation.force_plates; docs/forces.md
-"Evaluation
-against force plates"): the segment table against the published values, the centre of mass,
-plate mass, valid frames, the kinematic baseline, the metrics by hand, and one synthetic chunk
+"Evaluation against force plates"): the segment table against the published values, the centre of
+mass, plate mass, valid frames, the kinematic baseline, the metrics by hand, and one synthetic chunk
 through compare_chunk, the figure and the table."""
 
 from __future__ import annotations

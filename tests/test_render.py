@@ -1,6 +1,5 @@
 """Per-chunk renders (physmotion.report.render): geometry helpers, and a few-frame, low-resolution
-MP4
-of synthetic artifacts that is H.264, has the expected frame count and size, and decodes to
+MP4 of synthetic artifacts that is H.264, has the expected frame count and size, and decodes to
 frames that show the skeletons."""
 
 from __future__ import annotations

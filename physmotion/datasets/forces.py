@@ -20,8 +20,7 @@ NaN (not measured).
 **Frames.** ``F_world = C @ F_file``, ``p_world = C @ (p_file * cop_unit_m) + [0, 0,
 ground_shift_m]``, ``tau_world = C @ tau_file`` (torques read as N m) with ``C =
 physmotion.datasets.retarget.axis_conversion(up_axis)`` (OpenSim: y up), the same map the motion of
-the
-sequence goes through, so the forces sit under the ingested feet.
+the sequence goes through, so the forces sit under the ingested feet.
 
 **Resampling to our frames** (``times_s``, the source clock's time of each output frame):
 frame ``k`` stands for the interval between the midpoints to its neighbours (``[t - dt/2, t +

@@ -4,11 +4,10 @@ physmotion.keypoints.trajectory.
 
 A TRC holds marker positions, not rotations. ``trc -> metres, z up (the dataset's ``up_axis``,
 OpenSim's y by default) -> our 24 joints through a keypoint layout (physmotion.keypoints.layouts:
-our own
-joint names, or Pose2Sim's HALPE_26 / COCO_17 names) -> short gaps filled -> missing leaf joints
-placed -> physmotion.datasets.retarget.retarget_positions`` gives the same :class:`RetargetResult`
-as a
-BVH source, so the ingest stage resamples, grounds and chunks it like motion capture.
+our own joint names, or Pose2Sim's HALPE_26 / COCO_17 names) -> short gaps filled -> missing leaf
+joints placed -> physmotion.datasets.retarget.retarget_positions`` gives the same
+:class:`RetargetResult` as a BVH source, so the ingest stage resamples, grounds and chunks it like
+motion capture.
 
 Documented fallbacks:
 

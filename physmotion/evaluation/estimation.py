@@ -2,13 +2,12 @@
 
 ``evaluate_chunk`` scores every motion-bearing stage of one chunk against the ingested ground
 truth (physmotion.evaluation.metrics) and checks its physics (physmotion.evaluation.plausibility):
-one row per
-stage, plus a row ``stage = gt`` with the ground truth's own plausibility (its estimation
-columns are NaN), at the working fps and at every rate of ``evaluate.extra_fps`` (25 fps, the
-rate of the paper's comparison with PhysCap: every 2nd frame, frames 0, 2, 4, ..., of estimate
-and ground truth alike, scored as a 25 fps motion). ``summarize`` averages the chunk rows per
-split, action, fps and stage (frame weighted, NaN-aware); ``markdown_tables`` renders both
-families of tables (docs/metrics.md).
+one row per stage, plus a row ``stage = gt`` with the ground truth's own plausibility (its
+estimation columns are NaN), at the working fps and at every rate of ``evaluate.extra_fps`` (25 fps,
+the rate of the paper's comparison with PhysCap: every 2nd frame, frames 0, 2, 4, ..., of estimate
+and ground truth alike, scored as a 25 fps motion). ``summarize`` averages the chunk rows per split,
+action, fps and stage (frame weighted, NaN-aware); ``markdown_tables`` renders both families of
+tables (docs/metrics.md).
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 
 The pose loss (supplementary A) is ``L_pose = L_prior + L_pose2d + L_pose3d`` with
 
-    L_prior  = w_beta ||beta||^2 + w_GMM sum_t -log p_GMM(theta_t)      (GMM:
-    physmotion.fitting.pose_prior)
+    L_prior  = w_beta ||beta||^2 + w_GMM sum_t -log p_GMM(theta_t)      (GMM: fitting.pose_prior)
     L_pose2d = w_2d rho(P p - x_pe,2D)                                   (robust reprojection)
     L_pose3d = w_3d ||R p_rel - s p_pe,rel||^2 + w_scale (s - 1)^2       (root-relative 3D)
 
@@ -132,8 +131,7 @@ def project_points(
     OpenCV convention (``physmotion.cameras.camera``): ``x_cam = R p + t`` (world-to-camera), then
     ``(u, v) = (K x_cam)[:2] / (K x_cam)[2]``, no distortion; the same as
     ``physmotion.cameras.camera.project`` and ``cv2.projectPoints``. Differentiable in the points
-    and
-    in ``K``, ``R``, ``t`` where those are tensors.
+    and in ``K``, ``R``, ``t`` where those are tensors.
 
     Args:
         points_world: (..., 3) points, metres.
@@ -415,10 +413,9 @@ def angular_acceleration(quats: Tensor, fps: float, *, increments: Tensor | None
     ``omega_t = log(q_t^* q_{t+1}) / dt`` is the body-frame angular velocity over step t -> t+1
     (supplementary A, SPEC "Finite differences"; the same increment as
     ``physmotion.dynamics.finite_differences``), and ``alpha = (omega_t - omega_{t-1}) / dt`` is
-    assigned
-    to frame t = 1 .. T-2. For local (parent-relative) rotations this is the joint's own angular
-    acceleration relative to its parent. Invariant to quaternion sign flips (``quat_log`` takes
-    the short way) and exact for rotations about a fixed axis.
+    assigned to frame t = 1 .. T-2. For local (parent-relative) rotations this is the joint's own
+    angular acceleration relative to its parent. Invariant to quaternion sign flips (``quat_log``
+    takes the short way) and exact for rotations about a fixed axis.
 
     ``increments``: ``finite_differences.log_increments(quats)`` (T-1, N, 3) if the caller
     already has it (the physics fit shares it with the finite differences); not recomputed.

@@ -12,8 +12,7 @@ Conventions (standard BVH, as in every file under ``resources/cmu``):
 
 Everything stays in the file's own units and axes; conversion to the project's world frame is
 done by :mod:`physmotion.datasets.retarget`. Every problem raises
-:class:`physmotion.errors.InputError`
-naming the file, the line and what is wrong.
+:class:`physmotion.errors.InputError` naming the file, the line and what is wrong.
 """
 
 from __future__ import annotations

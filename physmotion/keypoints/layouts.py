@@ -9,11 +9,10 @@ A canonical joint is either *direct* (one detector keypoint names the same anato
 or *derived*: a fixed weighted mean of detector keypoints (the pelvis as the mid-hip, the spine
 joints on the hip-to-shoulder line, the hand as the mean of the knuckle keypoints). The weights
 of the spine, neck and collar joints are read off our rest skeleton
-(:mod:`physmotion.body.skeleton`),
-so a derived joint sits where our body has it when the detector's keypoints sit where ours do.
-A derived joint's confidence is the minimum of its sources' times ``DERIVED_CONFIDENCE``: the
-fits trust a synthesised point less than a detected one. A canonical joint that a layout cannot
-give (the feet of COCO-17) is NaN with confidence 0.
+(:mod:`physmotion.body.skeleton`), so a derived joint sits where our body has it when the detector's
+keypoints sit where ours do. A derived joint's confidence is the minimum of its sources' times
+``DERIVED_CONFIDENCE``: the fits trust a synthesised point less than a detected one. A canonical
+joint that a layout cannot give (the feet of COCO-17) is NaN with confidence 0.
 """
 
 from __future__ import annotations

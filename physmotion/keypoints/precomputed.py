@@ -172,8 +172,8 @@ def precomputed_keypoints(
 
     Returns the artifact's arrays (``keypoints2d``, ``keypoints3d``, ``keypoints3d_init``,
     ``confidence``), the ``camera`` (a :class:`~physmotion.cameras.camera.Camera`),
-    ``camera_source``
-    (``file`` or ``estimated``) and the floor estimate's ``ground`` diagnostics (or None).
+    ``camera_source`` (``file`` or ``estimated``) and the floor estimate's ``ground`` diagnostics
+    (or None).
     """
     log = log or _LOG
     k2_all, k3_all, conf_all = det.full()

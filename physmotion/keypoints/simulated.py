@@ -528,15 +528,14 @@ def make_keypoints_artifact(
     """The ``keypoints`` stage: ``ingest.h5`` -> ``keypoints.h5`` (backend ``simulated``).
 
     Places the camera (:func:`physmotion.cameras.camera.camera_from_config`: aimed at the mean
-    pelvis
-    position, in front of the mean heading), or, where ``keypoints.camera`` is ``{calibration:
-    <file>, name: <camera>}`` (the workflow gives Human3.6M chunks their subject's real camera
-    so), that calibrated camera moved into the ingest artifact's frame by its
+    pelvis position, in front of the mean heading), or, where ``keypoints.camera`` is
+    ``{calibration: <file>, name: <camera>}`` (the workflow gives Human3.6M chunks their subject's
+    real camera so), that calibrated camera moved into the ingest artifact's frame by its
     ``ground_shift_m`` (:func:`physmotion.cameras.calibration.calibrated_camera`); simulates the
     detections with the preset and overrides of ``keypoints_config`` and a generator seeded by
     ``seed`` and the chunk's name ``dataset/subject/sequence/chunk``, and writes the artifact
-    atomically. The detections are ideal pinhole pixels of the camera's ``K, R, t`` (as
-    undistorted detections are): a real camera's lens distortion plays no part.
+    atomically. The detections are ideal pinhole pixels of the camera's ``K, R, t`` (as undistorted
+    detections are): a real camera's lens distortion plays no part.
 
     Args:
         ingest_path: the ground-truth artifact of the chunk.

@@ -110,8 +110,7 @@ def canonical_on_grid(
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Steps 4-5 of the module docstring, shared with the precomputed detections
     (:mod:`physmotion.keypoints.precomputed`): a detector's keypoints at times ``src_t`` -> our 24
-    joints
-    on the times ``dst_t`` (clamped to the source span), 3D pelvis-relative.
+    joints on the times ``dst_t`` (clamped to the source span), 3D pelvis-relative.
 
     ``world`` None: 2D only (the returned 3D is None). A keypoint whose 2D (and, with
     ``need_3d``, 3D) is missing in either neighbouring source frame is missing: NaN
