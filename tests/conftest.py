@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 RESOURCES = REPO / "resources" / "cmu"
+
+
+def run_benchmark(name: str, *args: str, timeout: float = 900) -> str:
+    """Runs ``benchmarks/<name>`` with this interpreter; its stdout (fails on a non-zero exit)."""
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / name), *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=timeout,
+        check=False,
+    )
+    assert proc.returncode == 0, f"{name} {args}:\n{proc.stderr[-3000:]}"
+    return proc.stdout
 
 
 def default_config() -> dict:

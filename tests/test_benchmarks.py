@@ -5,24 +5,7 @@ finished workflow run)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def run_benchmark(name: str, *args: str, cwd: Path = REPO) -> str:
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / name), *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=900,
-        check=False,
-    )
-    assert proc.returncode == 0, f"{name} {args}:\n{proc.stderr[-3000:]}"
-    return proc.stdout
+from conftest import run_benchmark
 
 
 def test_rnea_benchmark_runs():

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import run_benchmark
 
 from physmotion.body.kinematics import forward_kinematics_np
 from physmotion.io.artifacts import Artifact
@@ -333,22 +334,10 @@ def test_a_rerun_dlow_train_job_resumes_from_its_checkpoints(tiny_run):
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
-def _benchmark(name: str, *args: str) -> str:
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / name), *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert proc.returncode == 0, f"{name}:\n{proc.stderr[-3000:]}"
-    return proc.stdout
-
-
 def test_kinfit_tuning_benchmark_runs_on_a_finished_run(tiny_run):
     # benchmarks/ smoke test (tests/test_benchmarks.py has those that need no run)
     tmp, _ = tiny_run
-    out = _benchmark(
+    out = run_benchmark(
         "kinfit_tuning.py",
         *("--results", str(tmp / "results/tiny"), "--iterations", "2", "--jobs", "1"),
         "--allow-val",
@@ -359,6 +348,6 @@ def test_kinfit_tuning_benchmark_runs_on_a_finished_run(tiny_run):
 
 def test_cluster_resources_benchmark_reads_a_finished_run(tiny_run):
     tmp, _ = tiny_run
-    out = _benchmark("cluster_resources.py", str(tmp / "results"))
+    out = run_benchmark("cluster_resources.py", str(tmp / "results"))
     for rule in ("ingest", "kinfit", "physfit"):
         assert rule in out, out[-2000:]
