@@ -220,7 +220,8 @@ def _kinematic_pieces(
 
 def _physics_pieces(meter: _Meter, model, fps: float, base: tuple[float, float]) -> None:
     """Each physics piece's marginal over the motion model, and the forces' terms alone."""
-    from physmotion.body.mass import body_params, contact_points_world
+    from physmotion.body.contacts import contact_points_world
+    from physmotion.body.mass import body_params
     from physmotion.dynamics.finite_differences import finite_differences
     from physmotion.dynamics.rnea import root_residual
     from physmotion.fitting import physics_losses as pl

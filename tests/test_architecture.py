@@ -1,8 +1,9 @@
 """The package's architecture rules (docs/architecture.md "Import rules" and "Size rules").
 
 The import contracts themselves are import-linter's (``lint-imports`` in ``.ci/run``,
-``[tool.importlinter]`` in pyproject.toml); these tests check what the contracts cannot see
-(imports at run time) and that the contracts can fail at all.
+``[tool.importlinter]`` in pyproject.toml); these tests check the size rules, the contact
+model's constants and that the contracts can fail at all (imports at run time that would load
+torch: tests/test_tables.py).
 """
 
 from __future__ import annotations
@@ -29,25 +30,6 @@ LONG_FUNCTION = "# long function:"
 
 def _modules() -> list[Path]:
     return sorted(PACKAGE.rglob("*.py"))
-
-
-def test_io_and_the_synthesis_tables_and_plots_do_not_load_torch():
-    # Contracts see static imports only: a lazy or indirect import of torch shows only here.
-    io_modules = sorted(
-        "physmotion.io." + p.stem for p in (PACKAGE / "io").glob("*.py") if p.stem != "__init__"
-    )
-    modules = [*io_modules, "physmotion.synthesis.plots", "physmotion.synthesis.tables"]
-    code = (
-        "import importlib, sys\n"
-        f"for name in {modules!r}:\n"
-        "    importlib.import_module(name)\n"
-        "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n"
-    )
-    proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=False
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "[]", f"torch loaded by {modules}: {proc.stdout[:200]}"
 
 
 def test_no_module_is_too_long_without_a_reason():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from physmotion.body import kinematics, skeleton
+from physmotion.body import contacts, kinematics, skeleton
 from physmotion.body import mass as body_module
 from physmotion.body.contacts import contact_offsets
 from physmotion.body.mass import BodyParams
@@ -342,7 +342,7 @@ def test_contact_jacobian_transpose_equals_virtual_work():
     eps = 1e-6
     prp, prq, plq = _perturbed_states(rp[0], rq[0], lq[0], eps)
     joints, glob = kinematics.forward_kinematics(prp, prq, plq, body.offsets)
-    ankles = list(dynamics.CONTACT_ANKLE)
+    ankles = list(contacts.CONTACT_ANKLE)
     points = joints[:, ankles] + quat_rotate(
         glob[:, ankles], body.contact_offsets.expand(2 * NV, 8, 3)
     )
@@ -353,7 +353,7 @@ def test_contact_jacobian_transpose_equals_virtual_work():
         ref = (dx[:, i] * f[0, i]).sum(-1)  # virtual work f . dx/dq_k
         jtf = dynamics.contact_jacobian_transpose(rp, rq, lq, f, body)[0]
         torch.testing.assert_close(jtf, ref, rtol=1e-7, atol=1e-6)
-        chain = {0, *[j for j in range(1, NJ) if dynamics.CONTACT_ANKLE[i] in _subtree(j)]}
+        chain = {0, *[j for j in range(1, NJ) if contacts.CONTACT_ANKLE[i] in _subtree(j)]}
         for j in range(1, NJ):
             if j not in chain:
                 assert jtf[6 + 3 * (j - 1) : 9 + 3 * (j - 1)].abs().max() == 0
@@ -598,7 +598,7 @@ def _com_and_contacts(body: BodyParams, rp, rq, lq):
     joints, glob = kinematics.forward_kinematics(rp, rq, lq, body.offsets)
     coms = joints + quat_rotate(glob, body.com.expand(rp.shape[0], NJ, 3))
     com = (body.mass[:, None] * coms).sum(1) / body.mass.sum()
-    ankles = list(dynamics.CONTACT_ANKLE)
+    ankles = list(contacts.CONTACT_ANKLE)
     pts = joints[:, ankles] + quat_rotate(
         glob[:, ankles], body.contact_offsets.expand(rp.shape[0], 8, 3)
     )

@@ -18,8 +18,8 @@ from test_physics_model import (
     _set_raw_normal,
 )
 
-from physmotion.body.contacts import contact_points
-from physmotion.body.mass import body_params, contact_points_world
+from physmotion.body.contacts import contact_points, contact_points_world
+from physmotion.body.mass import body_params
 from physmotion.fitting import kinematic_loss, lbfgs, motion_model, physics_model
 from physmotion.fitting import kinfit as kf
 from physmotion.fitting import physfit as pf

@@ -40,9 +40,6 @@ import numpy as np
 import torch
 
 from physmotion.body import contacts, skeleton
-
-# Re-exported: physmotion.fitting.physfit imports it from here (new code: physmotion.body.contacts).
-from physmotion.body.contacts import contact_points_world  # noqa: F401
 from physmotion.body.kinematics import rest_offsets
 from physmotion.body.rotations import Tensor, quat_rotate
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from physmotion.body import contacts
 from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.evaluation.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
@@ -39,7 +40,7 @@ EVALUATE_DEFAULTS: dict[str, float] = {
     "contact_height_m": pl.CONTACT_HEIGHT_M,
     "contact_speed_mps": pl.CONTACT_SPEED_MPS,
     "best_forces_max_height_m": pl.BEST_FORCES_MAX_HEIGHT_M,
-    "friction_mu": pl.FRICTION_MU,
+    "friction_mu": contacts.FRICTION_MU,
 }
 """The ``evaluate:`` config keys the evaluation reads, with their defaults."""
 
@@ -99,7 +100,7 @@ def stage_plausibility(
     reference_forces = None
     if "contact/forces" in art:
         forces = art.read("contact/forces")[::step]
-        if forces.shape != (t, pl.NUM_CONTACTS, 3):
+        if forces.shape != (t, contacts.NUM_CONTACTS, 3):
             raise ArtifactError(f"{art.path}: contact/forces {forces.shape}, expected ({t}, 8, 3)")
         if step == 1 and "dynamics/root_residual" in art:
             residual = art.read("dynamics/root_residual")

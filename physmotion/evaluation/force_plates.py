@@ -114,8 +114,8 @@ def foot_ground_contact(
     ``speed_mps`` (its 3D speed by central differences, one-sided at the ends, as
     ``physmotion.datasets.ingest.place_ground`` and ``plausibility.point_speeds``)."""
     p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 3 or p.shape[1:] != (pl.NUM_CONTACTS, 3):
-        raise ValueError(f"contact points {p.shape}, expected (T, {pl.NUM_CONTACTS}, 3)")
+    if p.ndim != 3 or p.shape[1:] != (contacts.NUM_CONTACTS, 3):
+        raise ValueError(f"contact points {p.shape}, expected (T, {contacts.NUM_CONTACTS}, 3)")
     t = p.shape[0]
     feet = p.reshape(t, 2, 4, 3)
     speed = pl.point_speeds(p, fps).reshape(t, 2, 4)
@@ -231,8 +231,8 @@ def physics_stance(c: np.ndarray) -> np.ndarray:
     of the foot's 4 points exceeds 0.5 (a foot is in contact where any of its points is, as in
     the plots)."""
     c = np.asarray(c, dtype=np.float64)
-    if c.ndim != 2 or c.shape[1] != pl.NUM_CONTACTS:
-        raise ValueError(f"contact variable {c.shape}, expected (T, {pl.NUM_CONTACTS})")
+    if c.ndim != 2 or c.shape[1] != contacts.NUM_CONTACTS:
+        raise ValueError(f"contact variable {c.shape}, expected (T, {contacts.NUM_CONTACTS})")
     return c.reshape(c.shape[0], 2, 4).max(axis=2) > 0.5
 
 

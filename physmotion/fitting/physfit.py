@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from physmotion.body.contacts import FRICTION_MU, NUM_CONTACTS
-from physmotion.body.mass import BodyParams, body_params, contact_points_world
+from physmotion.body.contacts import FRICTION_MU, NUM_CONTACTS, contact_points_world
+from physmotion.body.mass import BodyParams, body_params
 from physmotion.body.rotations import Tensor
 from physmotion.body.shape import ShapeSpace
 from physmotion.dynamics.rnea import GRAVITY, tune_malloc

@@ -28,15 +28,15 @@ from dataclasses import dataclass
 
 import torch
 
-from physmotion.body.contacts import FRICTION_MU, NUM_CONTACTS
-from physmotion.body.mass import BodyParams, body_params, contact_points_world
+from physmotion.body.contacts import FRICTION_MU, NUM_CONTACTS, contact_points_world
+from physmotion.body.mass import BodyParams, body_params
 from physmotion.body.rotations import Tensor
 from physmotion.dynamics.finite_differences import (
     MotionDerivatives,
     finite_differences,
     log_increments,
 )
-from physmotion.dynamics.rnea import root_residual
+from physmotion.dynamics.rnea import root_residual, root_residual_affine
 from physmotion.fitting import physics_losses as pl
 from physmotion.fitting.inputs import DTYPE
 from physmotion.fitting.kinematic_loss import KinematicLoss
@@ -212,7 +212,7 @@ class PhysfitLoss:
             mass = held.body.mass.sum()
         wrench0 = jacobian = None
         if w["w_dynamics"] > 0:
-            wrench0, jacobian = _residual_affine_map(fd, held.body)
+            wrench0, jacobian = root_residual_affine(fd, held.body)
         weights = {**self.kin_loss.weights, **self.weights}
 
         def loss() -> tuple[Tensor, dict[str, Tensor]]:
@@ -237,21 +237,3 @@ class PhysfitLoss:
             return weighted_sum(terms, weights)
 
         return loss
-
-
-def _residual_affine_map(fd: MotionDerivatives, body: BodyParams) -> tuple[Tensor, Tensor]:
-    """``(r0, J)`` with ``root_residual(..., forces).wrench = r0 + J forces`` for the held
-    motion: r0 (T', 6) the wrench without forces, J (T', 6, 24) its derivative in the frame's
-    (8, 3) forces (exact: the residual is affine in the forces; one forward and 6 backward
-    passes of ``dynamics.root_residual``, whose frames are independent)."""
-    shape = (fd.v.shape[0], NUM_CONTACTS, 3)
-    zero = torch.zeros(shape, dtype=fd.v.dtype, device=fd.v.device, requires_grad=True)
-    with torch.enable_grad():
-        wrench = root_residual(
-            fd.root_pos, fd.root_quat, fd.local_quat, fd.v, fd.a, zero, body, validate=False
-        ).wrench
-        rows = [
-            torch.autograd.grad(wrench[:, c].sum(), zero, retain_graph=c < 5)[0] for c in range(6)
-        ]
-    jacobian = torch.stack([r.reshape(r.shape[0], -1) for r in rows], dim=1)
-    return wrench.detach(), jacobian.detach()

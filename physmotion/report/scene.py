@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from physmotion.body import skeleton
+from physmotion.body import contacts, skeleton
 from physmotion.cameras import camera as cam_mod
 from physmotion.errors import InputError
-from physmotion.evaluation import plausibility as pl
 from physmotion.evaluation.feet import fit_mass_and_gravity
 from physmotion.io.artifacts import Artifact, ArtifactError, chunk_title
 
@@ -148,9 +147,9 @@ def chunk_scene(
     points = np.asarray(phys.read("contact/points"), dtype=np.float64)
     c = np.asarray(phys.read("contact/c"), dtype=np.float64)
     for name, arr, shape in (
-        ("contact/forces", forces, (frames, pl.NUM_CONTACTS, 3)),
-        ("contact/points", points, (frames, pl.NUM_CONTACTS, 3)),
-        ("contact/c", c, (frames, pl.NUM_CONTACTS)),
+        ("contact/forces", forces, (frames, contacts.NUM_CONTACTS, 3)),
+        ("contact/points", points, (frames, contacts.NUM_CONTACTS, 3)),
+        ("contact/c", c, (frames, contacts.NUM_CONTACTS)),
     ):
         if arr.shape != shape:
             raise ArtifactError(f"{phys.path}: {name} {arr.shape}, expected {shape}")
