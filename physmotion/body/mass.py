@@ -40,8 +40,8 @@ import numpy as np
 import torch
 
 from physmotion.body import contacts, skeleton
-from physmotion.body.kinematics import rest_offsets
-from physmotion.body.rotations import Tensor, quat_rotate
+from physmotion.body.kinematics import forward_kinematics, rest_offsets
+from physmotion.body.rotations import Tensor, quat_identity, quat_rotate
 
 DENSITY = 1000.0
 """kg/m^3, supplementary B."""
@@ -467,10 +467,10 @@ def joint_com_fractions(body: BodyParams) -> Tensor:
     cylinders, s = 0.5); elsewhere it drops the offset across the line (the pelvis box's
     depth, the foot box below the ankle -> ball line: a few mm to a few cm)."""
     off = body.offsets
-    rest = [off[0]]
-    for j in range(1, _NJ):  # rest-pose joint positions (SMPL order: parents first)
-        rest.append(rest[skeleton.PARENTS[j]] + off[j])
-    pos = torch.stack(rest)
+    root = torch.zeros(1, 3, dtype=off.dtype)
+    pos = forward_kinematics(  # the rest pose: identity rotations
+        root, quat_identity(1, dtype=off.dtype), quat_identity(1, _NB, dtype=off.dtype), off
+    )[0][0]
     a, b = (list(x) for x in zip(*COM_LINES, strict=True))
     line = pos[b] - pos[a]
     return ((pos + body.com - pos[a]) * line).sum(-1) / (line * line).sum(-1)
