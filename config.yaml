@@ -54,6 +54,7 @@ keypoints:
     azimuth_deg: 0.0          # 0 = in front of the subject's mean heading
   preset: hmr                 # hmr (HMR-class, paper Table 3) | blazepose (measured, shared/data/video)
   noise: {}                   # overrides of the preset's parameters (see docs/keypoints.md)
+  repair_flips: true          # find and undo whole-body left/right flips (simulated and precomputed detections; video: keypoints.video.repair_flips)
 
 ik:
   mean_bone_length_m: null    # the person's scale; null = the template body's mean bone length

@@ -94,6 +94,11 @@ def _one(args: tuple[str, dict, str, bool]) -> dict:
     }
 
 
+def run_chunk(chunk_dir: str, cfg: dict, out_dir: str, loso: bool = False) -> dict:
+    """One chunk folder fitted with the kinfit config ``cfg`` and scored (tune_kinfit.py)."""
+    return _one((chunk_dir, cfg, out_dir, loso))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("config", nargs="?", default="{}", help="kinfit config override (JSON)")

@@ -29,6 +29,7 @@ def main(snakemake, log):
             stop=int(opts["chunk_stop"]),
             metadata=metadata,
             log=log,
+            repair_flips=bool(opts.get("repair_flips", True)),
         )
         return
     if opts.get("format") == "video":

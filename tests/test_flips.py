@@ -101,3 +101,45 @@ def test_real_flips_repaired(real):
     )
     turn = np.degrees(np.abs(np.diff(np.unwrap(np.arctan2(line[:, 2], line[:, 0])))))
     assert np.percentile(turn, 95) < 60.0
+
+
+def test_the_simulated_backend_repairs_its_flips(tmp_path):
+    """The keypoints stage on a bundled walk with whole-body flips as its only noise: the written
+    detections carry the true labels (the exact projection), ``flips/repaired`` marks the
+    simulator's own flipped frames (``noise/flip``, drawn independently), and with
+    ``repair_flips: false`` the labels stay swapped."""
+    from conftest import RESOURCES, bundled_skeleton_options, default_config
+
+    from physmotion.datasets.ingest import write_ingest_chunk
+    from physmotion.io.artifacts import Artifact
+    from physmotion.keypoints.noise import NoiseParams
+    from physmotion.keypoints.simulated import make_keypoints_artifact
+
+    cfg = default_config()
+    meta = {"dataset": "cmu", "subject": "s16", "sequence": "16_15", "chunk": "c00",
+            "action": "walking", "split": "train"}  # fmt: skip
+    write_ingest_chunk(tmp_path / "ingest.h5", RESOURCES / "daz_retarget_24fps/16_15.bvh.gz",
+                       {**bundled_skeleton_options()["daz"], "name": "daz"}, cfg["ingest"],
+                       50.0, 0.0, 0, 194, 50, meta)  # fmt: skip
+    zero = {k: 0.0 for k, v in NoiseParams().to_dict().items() if not isinstance(v, list)}
+    noise = {**zero, "confidence_range": [0.9, 0.9], "flip_rate_hz": 0.8, "flip_duration_s": 0.2}
+    section = {**cfg["keypoints"], "noise": noise}
+    for repair in (True, False):
+        out = tmp_path / f"kp_{repair}.h5"
+        make_keypoints_artifact(
+            tmp_path / "ingest.h5", out, {**section, "repair_flips": repair}, 50.0, meta
+        )
+        art = Artifact(out)
+        flip = art.read("noise/flip")
+        assert 10 < flip.sum() < 100  # several stretches were flipped
+        repaired = art.read("flips/repaired")
+        if repair:
+            np.testing.assert_array_equal(repaired, flip)
+            clean = art.read("noise/clean2d")
+            np.testing.assert_allclose(art.read("keypoints2d"), clean, atol=1e-3)
+        else:
+            assert not repaired.any()
+            mirror = np.array(get_layout("physmotion24").mirror)
+            np.testing.assert_allclose(
+                art.read("keypoints2d")[flip], art.read("noise/clean2d")[flip][:, mirror], atol=1e-3
+            )

@@ -407,6 +407,44 @@ def test_without_extrinsics_the_camera_is_estimated_from_the_floor(simulated_chu
         )
 
 
+def test_whole_body_flips_are_repaired_and_recorded(simulated_chunk, tmp_path):
+    """Exact detections of the ground truth (the simulator's noise-free projection and 3D) with
+    the left/right labels swapped on two stretches come out with the true labels, and the
+    stretches are recorded in ``flips/repaired``; with the repair off they stay swapped."""
+    sim = Artifact(simulated_chunk / "keypoints.h5")
+    clean2d, clean3d = sim.read("noise/clean2d"), sim.read("noise/clean3d")
+    n = clean2d.shape[0]
+    flipped = np.zeros(n, dtype=bool)
+    flipped[12:27] = True
+    flipped[40:48] = True
+    mirror = np.array(skeleton.MIRROR)
+    k2, k3 = clean2d.copy(), clean3d.copy()
+    k2[flipped], k3[flipped] = clean2d[flipped][:, mirror], clean3d[flipped][:, mirror]
+    conf = np.full((n, 24), 0.9)
+    conf[:, 3] = 0.5  # a per-keypoint confidence, to see it follow its keypoint (spine1: no pair)
+    conf[:, skeleton.JOINT_NAMES.index("left_wrist")] = 0.6
+    conf[flipped] = conf[flipped][:, mirror]
+    camera = {f"camera/{k}": (sim.read(f"camera/{k}"), "") for k in ("K", "R", "t", "image_size")}
+    original = tmp_path / "flipped.h5"
+    write_artifact(original, "keypoints", 50.0, {"keypoints2d": (k2, "px"),
+                   "keypoints3d": (k3, "m"), "confidence": (conf, "1"), **camera})  # fmt: skip
+    det = tmp_path / "det.npz"
+    assert _converter().main([str(original), "--format", "npz", "-o", str(det)]) == 0
+    ingest = simulated_chunk / "ingest.h5"
+    out = make_precomputed_keypoints_artifact(det, tmp_path / "kp.h5", 50.0, ingest_path=ingest)
+    art = Artifact(tmp_path / "kp.h5")
+    np.testing.assert_array_equal(art.read("flips/repaired"), flipped)
+    np.testing.assert_allclose(out["keypoints2d"], clean2d, atol=1e-3)
+    np.testing.assert_allclose(out["keypoints3d"], clean3d, atol=1e-5)
+    left_wrist = skeleton.JOINT_NAMES.index("left_wrist")
+    np.testing.assert_allclose(out["confidence"][:, left_wrist], 0.6, atol=1e-6)
+    kept = make_precomputed_keypoints_artifact(
+        det, tmp_path / "kept.h5", 50.0, ingest_path=ingest, repair_flips=False
+    )
+    np.testing.assert_allclose(kept["keypoints2d"], k2, atol=1e-3)
+    assert not Artifact(tmp_path / "kept.h5").read("flips/repaired").any()
+
+
 # --- round trip ------------------------------------------------------------------------------
 
 
@@ -429,7 +467,8 @@ def test_converted_keypoints_read_back_equal(tmp_path, fmt):
     assert _converter().main([str(original), "--format", fmt, "-o", str(det)]) == 0
     ingest = _fake_ingest(tmp_path / "ingest.h5", n, 50.0, stop=n)
     back = tmp_path / "back.h5"
-    make_precomputed_keypoints_artifact(det, back, 50.0, ingest_path=ingest)
+    # random keypoints jump every frame: the flip repair would relabel some (tested below)
+    make_precomputed_keypoints_artifact(det, back, 50.0, ingest_path=ingest, repair_flips=False)
     a, b = Artifact(original), Artifact(back)
     for name in ("keypoints2d", "keypoints3d", "confidence", "camera/K", "camera/R", "camera/t",
                  "camera/image_size"):  # fmt: skip

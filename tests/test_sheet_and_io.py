@@ -41,11 +41,16 @@ def test_sheet_missing_column(tmp_path):
 
 
 def test_sheet_bad_split_and_mixed_subject(tmp_path):
-    p = _sheet(tmp_path, "s1\tw1\twalking\ta.bvh\ttest\n")
-    with pytest.raises(InputError, match="split 'test'"):
+    p = _sheet(tmp_path, "s1\tw1\twalking\ta.bvh\tholdout\n")
+    with pytest.raises(InputError, match="split 'holdout' must be one of train, val, test"):
+        read_sheet(p, tmp_path)
+    p = _sheet(tmp_path, "s1\tw1\twalking\ta.bvh\ttest\ns2\tw2\twalking\ta.bvh\tval\n")
+    assert list(read_sheet(p, tmp_path)["split"]) == ["test", "val"]
+    p = _sheet(tmp_path, "s1\tw1\twalking\ta.bvh\ttest\ns1\tw2\twalking\ta.bvh\tval\n")
+    with pytest.raises(InputError, match="more than one split"):
         read_sheet(p, tmp_path)
     p = _sheet(tmp_path, "s1\tw1\twalking\ta.bvh\ttrain\ns1\tw2\twalking\ta.bvh\tval\n")
-    with pytest.raises(InputError, match="both splits"):
+    with pytest.raises(InputError, match="more than one split"):
         read_sheet(p, tmp_path)
 
 

@@ -346,6 +346,19 @@ def test_kinfit_tuning_benchmark_runs_on_a_finished_run(tiny_run):
         assert chunk in out, out[-2000:]
 
 
+def test_tune_kinfit_benchmark_prints_one_row_per_setting(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    settings = tmp_path / "settings.yaml"
+    settings.write_text("- name: defaults\n- name: stiff\n  kinfit: {weights: {w_3d: 2.0}}\n")
+    out = run_benchmark(
+        "tune_kinfit.py",
+        *("--results", str(tmp / "results"), "--settings", str(settings)),
+        *("--iterations", "2", "--jobs", "1", "--per-chunk", "stiff"),
+    )
+    assert "| defaults | tiny | 1 |" in out and "| stiff | tiny | 1 |" in out, out[-2000:]
+    assert "s16/16_35/c00" in out and "s02/02_01" not in out  # train only
+
+
 def test_cluster_resources_benchmark_reads_a_finished_run(tiny_run):
     tmp, _ = tiny_run
     out = run_benchmark("cluster_resources.py", str(tmp / "results"))

@@ -25,6 +25,7 @@ from physmotion.evaluation.metrics import METRIC_NAMES, estimation_metrics
 from physmotion.evaluation.plausibility import FORCE_CHECK_NAMES, PLAUSIBILITY_NAMES
 from physmotion.evaluation.rates import evaluation_rates
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError
+from physmotion.io.sheet import SPLIT_ORDER, split_order_key
 from physmotion.io.tables import markdown_table
 
 GT_STAGE = "gt"
@@ -380,8 +381,8 @@ def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None)
     means over the chunks that have a value (penetration_mm weighted by penetrating
     point-frames, foot_skate_mm by GT contact point-frames, cop_inside_support_frac by its
     scored frames), maxima (``*_max_*``), minima (``normal_force_min_N``) and the sum of
-    ``cop_frames``. Rows ordered split (``val`` first), action (``all`` first), fps (the
-    working rate first), stage."""
+    ``cop_frames``. Rows ordered split (``SPLIT_ORDER``: val, test, train), action (``all``
+    first), fps (the working rate first), stage."""
     stage_order = list(stage_order or dict.fromkeys(per_chunk["stage"]))
     rate = ["fps"] if "fps" in per_chunk else []
     parts = []
@@ -396,9 +397,11 @@ def summarize(per_chunk: pd.DataFrame, stage_order: Sequence[str] | None = None)
     table = table[first + [c for c in table.columns if c not in first]]
     table["stage"] = pd.Categorical(table["stage"], categories=stage_order, ordered=True)
     table["_all"] = table["action"] != "all"
-    order = ["split", "_all", "action", *rate, "stage"]
-    table = table.sort_values(order, ascending=[False, True, True, *([False] * len(rate)), True])
-    return table.drop(columns="_all").reset_index(drop=True)
+    table["_split"] = table["split"].map(lambda s: SPLIT_ORDER.index(s) if s in SPLIT_ORDER else 9)
+    order = ["_split", "split", "_all", "action", *rate, "stage"]
+    ascending = [True, True, True, True, *([False] * len(rate)), True]
+    table = table.sort_values(order, ascending=ascending)
+    return table.drop(columns=["_all", "_split"]).reset_index(drop=True)
 
 
 # --- markdown ---------------------------------------------------------------------------------
@@ -413,10 +416,11 @@ def _digits(metric: str) -> int:
 
 
 def _sections(summary: pd.DataFrame) -> list[tuple[str, str, float | None, pd.DataFrame]]:
-    """(split, action, fps, rows) in table order: the val split first, ``all`` first per
+    """(split, action, fps, rows) in table order: the splits in ``SPLIT_ORDER`` (val, test,
+    train), ``all`` first per
     split, the working (highest) rate first per action (fps None without an ``fps`` column)."""
     out = []
-    for split in sorted(summary["split"].unique(), key=lambda s: (s != "val", s)):
+    for split in sorted(summary["split"].unique(), key=split_order_key):
         sub = summary[summary["split"] == split]
         for action in ["all", *sorted(a for a in sub["action"].unique() if a != "all")]:
             rows = sub[sub["action"] == action]
@@ -466,8 +470,9 @@ def estimation_markdown(summary: pd.DataFrame, dataset: str, fps: float) -> str:
     lines.append(
         "Errors in mm against the ingested ground truth (`mpjpe_mm` root-aligned, 15 joints, no "
         "Procrustes; `foot_vxy_err_mm` per frame). Frame-weighted means over chunks; `frames` is "
-        "the number of frames behind each figure. The headline split is `val`: its subjects fed "
-        "no fitted prior."
+        "the number of frames behind each figure. Neither `val` nor `test` subjects fed a fitted "
+        "prior; settings are confirmed on `val`, and nothing is chosen on `test`, which is "
+        "reported once."
     )
     sub = _subsampled(rates, fps)
     if sub:

@@ -48,6 +48,7 @@ from physmotion.evaluation.grf_metrics import (
 )
 from physmotion.fitting.smoothing import butter_lowpass
 from physmotion.io.artifacts import METADATA_KEYS, Artifact, ArtifactError, chunk_title
+from physmotion.io.sheet import split_order_key
 from physmotion.io.tables import markdown_table
 
 GRAVITY = pl.GRAVITY
@@ -418,7 +419,7 @@ def summarize_chunks(per_chunk: pd.DataFrame) -> pd.DataFrame:
     if summary.empty:
         return summary
     known = {m: i for i, m in enumerate(METHOD_ORDER)}
-    summary["_split"] = summary["split"].map(lambda s: (s != "val", s))
+    summary["_split"] = summary["split"].map(split_order_key)
     summary["_method"] = summary["method"].map(lambda m: (known.get(m, 0.5), m))
     summary = summary.sort_values(["_split", "_method"]).drop(columns=["_split", "_method"])
     return summary.reset_index(drop=True)

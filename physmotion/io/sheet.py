@@ -11,7 +11,20 @@ import pandas as pd
 from physmotion.errors import InputError
 
 REQUIRED_COLUMNS = ("subject", "sequence", "action", "file", "split")
-SPLITS = ("train", "val")
+SPLITS = ("train", "val", "test")
+"""``train``: priors and every tuned setting learn from it; ``val``: settings are confirmed on
+it; ``test``: reported once, nothing is ever chosen on it (docs/datasets.md "Splits")."""
+SYNTH_SPLITS = ("train", "val")
+"""The synthesis splits (``synth_split``); a ``test`` row without one takes no part in synthesis."""
+SPLIT_ORDER = ("val", "test", "train")
+"""The order of the splits in tables and reports: the headline splits first."""
+
+
+def split_order_key(split: str) -> tuple[int, str]:
+    """Sort key putting splits in :data:`SPLIT_ORDER` (unknown ones last, alphabetically)."""
+    return (SPLIT_ORDER.index(split) if split in SPLIT_ORDER else len(SPLIT_ORDER), split)
+
+
 PATH_COLUMNS = ("detections", "forces")
 """Optional columns naming a per-sequence file relative to the root (a detections file,
 docs/detections.md; a ground-reaction .mot, docs/forces.md); the resolved path is added as
@@ -56,7 +69,7 @@ def read_sheet(sheet: str | os.PathLike, root: str | os.PathLike) -> pd.DataFram
                 raise InputError(f"{where}: empty `{col}`")
         if row["split"] not in SPLITS:
             raise InputError(f"{where}: split '{row['split']}' must be one of {', '.join(SPLITS)}")
-        if "synth_split" in df.columns and row["synth_split"] not in ("", *SPLITS):
+        if "synth_split" in df.columns and row["synth_split"] not in ("", *SYNTH_SPLITS):
             raise InputError(f"{where}: synth_split '{row['synth_split']}' must be train or val")
         path = root / row["file"]
         if not path.is_file():
@@ -85,7 +98,7 @@ def read_sheet(sheet: str | os.PathLike, root: str | os.PathLike) -> pd.DataFram
     mixed = splits[splits > 1]
     if not mixed.empty:
         raise InputError(
-            f"{sheet}: subject(s) {', '.join(mixed.index)} appear in both splits; `split` marks "
-            "whole subjects (use `synth_split` to split takes for synthesis)"
+            f"{sheet}: subject(s) {', '.join(mixed.index)} appear in more than one split; "
+            "`split` marks whole subjects (use `synth_split` to split takes for synthesis)"
         )
     return df.reset_index(drop=True)

@@ -126,3 +126,34 @@ def repair_flips(
     rows = np.arange(image.shape[0])
     conf = np.where(f[:, None], confidence[:, mirror], confidence)
     return cand2d[rows, pick], cand3d[rows, pick], conf
+
+
+def find_and_repair_flips(
+    image: np.ndarray,
+    world: np.ndarray,
+    confidence: np.ndarray,
+    layout: KeypointLayout,
+    repair: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`detect_flips` on the confident keypoints (confidence > 0; the others count as
+    missing), then, if ``repair``, :func:`repair_flips`: the keypoints stage's flip repair for
+    simulated and precomputed detections (``keypoints.repair_flips``).
+
+    Args:
+        image: (T, K, 2) image keypoints (px).
+        world: (T, K, 3) 3D keypoints in camera axes (NaN, or all NaN for a 2D-only source: then
+            only the 2D motion is compared).
+        confidence: (T, K).
+        layout: the keypoints' layout.
+
+    Returns:
+        image, world, confidence (repaired where ``repair``, else the inputs) and the (T,) bool
+        frames found flipped.
+    """
+    seen = np.asarray(confidence) > 0
+    flipped = detect_flips(
+        np.where(seen[..., None], image, np.nan), np.where(seen[..., None], world, np.nan), layout
+    )
+    if repair and flipped.any():
+        image, world, confidence = repair_flips(image, world, confidence, flipped, layout)
+    return image, world, confidence, flipped

@@ -45,6 +45,7 @@ from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.io.video import probe_video
 from physmotion.keypoints.detections_file import PrecomputedKeypoints, read_detections
+from physmotion.keypoints.flips import LIMB_KEYPOINTS, find_and_repair_flips
 from physmotion.keypoints.missing_joints import detection_scale, place_missing_joints
 from physmotion.keypoints.video import canonical_on_grid
 
@@ -164,21 +165,26 @@ def precomputed_keypoints(
     image_size: tuple[int, int] | None = None,
     ground_shift_m: float = 0.0,
     log: logging.Logger | None = None,
+    repair_flips: bool = True,
 ) -> dict[str, Any]:
     """Steps 3-5 of the module docstring for workflow frames ``[start, stop)`` at ``fps``.
 
     ``image_size``: the video's where the file gives none (else the principal point's double).
     ``ground_shift_m``: lifts the file's world frame into the ground truth's (Human3.6M).
+    ``repair_flips``: find whole-body left/right flips over the whole file and swap their labels
+    back (:func:`~physmotion.keypoints.flips.find_and_repair_flips`) before the mapping.
 
     Returns the artifact's arrays (``keypoints2d``, ``keypoints3d``, ``keypoints3d_init``,
     ``confidence``), the ``camera`` (a :class:`~physmotion.cameras.camera.Camera`),
-    ``camera_source`` (``file`` or ``estimated``) and the floor estimate's ``ground`` diagnostics
-    (or None).
+    ``camera_source`` (``file`` or ``estimated``), the floor estimate's ``ground`` diagnostics
+    (or None) and ``flipped`` (T,) bool: the chunk's frames whose labels were swapped back.
     """
     log = log or _LOG
     k2_all, k3_all, conf_all = det.full()
+    k2_all, k3_all, conf_all, flipped_src = _repaired(det, k2_all, k3_all, conf_all, repair_flips)
     src_t = np.arange(det.frames) / det.fps
     dst_t = np.arange(start, stop) / fps
+    nearest = np.clip(np.rint(dst_t * det.fps).astype(np.int64), 0, det.frames - 1)
     k2, k3, conf = canonical_on_grid(
         k2_all, k3_all, conf_all, det.layout, src_t, dst_t, need_3d=False
     )
@@ -220,7 +226,25 @@ def precomputed_keypoints(
         "camera_source": source,
         "has_3d": has_3d,
         "ground": ground,
+        "flipped": flipped_src[nearest],
     }
+
+
+def _repaired(
+    det: PrecomputedKeypoints,
+    k2: np.ndarray,
+    k3: np.ndarray | None,
+    conf: np.ndarray,
+    repair: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """The file's keypoints (its own layout and rate) with whole-body flips repaired where
+    ``repair`` and the layout has the limb keypoints the detection compares; the flipped frames."""
+    none = np.zeros(det.frames, dtype=bool)
+    if not repair or not set(LIMB_KEYPOINTS) <= set(det.layout.names):
+        return k2, k3, conf, none
+    world = k3 if k3 is not None else np.full((*k2.shape[:2], 3), np.nan)
+    k2, world, conf, flipped = find_and_repair_flips(k2, world, conf, det.layout)
+    return k2, (world if k3 is not None else None), conf, flipped
 
 
 def _video_size(video_path: str | os.PathLike | None) -> tuple[int, int] | None:
@@ -243,6 +267,7 @@ def _artifact_datasets(out: Mapping[str, Any]) -> dict[str, tuple[np.ndarray, st
         ),
         "confidence": (out["confidence"], "1"),
         **camera_artifact_datasets(out["camera"]),
+        "flips/repaired": (out["flipped"], "bool: left/right labels swapped back"),
     }
 
 
@@ -256,12 +281,14 @@ def make_precomputed_keypoints_artifact(
     stop: int | None = None,
     metadata: Mapping[str, Any] | None = None,
     log: logging.Logger | None = None,
+    repair_flips: bool = True,
 ) -> dict[str, Any]:
     """The ``keypoints`` stage for one chunk of a dataset with ``backend: precomputed``.
 
     ``ingest_path``: the chunk's ground truth (datasets with one): its source clock, its chunk
     bounds and, for Human3.6M, its ground shift. ``video_path``: a video dataset's video (the
     clock and the image size); ``start``/``stop`` then give the chunk (frames at ``fps``).
+    ``repair_flips``: ``keypoints.repair_flips`` (whole-body left/right flips found and undone).
     """
     log = log or _LOG
     fps = float(fps)
@@ -279,7 +306,9 @@ def make_precomputed_keypoints_artifact(
     image_size = _video_size(video_path)
     if start is None or stop is None:
         raise InputError(f"{detections_path}: the chunk's frames are unknown")
-    out = precomputed_keypoints(det, fps, int(start), int(stop), image_size, shift, log)
+    out = precomputed_keypoints(
+        det, fps, int(start), int(stop), image_size, shift, log, repair_flips=repair_flips
+    )
     if ingest is not None and out["camera_source"] == "estimated":
         log.warning(
             "%s: no camera R, t: the fits run in the frame of the floor estimated under the "
@@ -290,9 +319,10 @@ def make_precomputed_keypoints_artifact(
     seen = float((out["confidence"] > 0).mean())
     log.info(
         "keypoints: %s, layout %s, %d rows at %g fps -> frames %d..%d at %g fps; %.0f%% of "
-        "keypoints confident; %s; camera %s",
+        "keypoints confident; %s; camera %s; %d flipped frames repaired",
         detections_path, det.layout.name, len(det.frame_index), det.fps, start, stop - 1, fps,
         100 * seen, "2D + 3D" if out["has_3d"] else "2D only", out["camera_source"],
+        int(out["flipped"].sum()),
     )  # fmt: skip
     write_artifact(
         out_path,
@@ -304,6 +334,7 @@ def make_precomputed_keypoints_artifact(
             "detections": os.fspath(detections_path),
             "layout": det.layout.name,
             "ground_estimate": out["ground"],
+            "repair_flips": bool(repair_flips),
         },
         inputs=[os.fspath(p) for p in (detections_path, ingest_path, video_path) if p],
         attrs={

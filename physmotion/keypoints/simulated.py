@@ -61,6 +61,8 @@ from physmotion.cameras.camera import (
 )
 from physmotion.errors import InputError, reject_unknown_keys
 from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
+from physmotion.keypoints.flips import find_and_repair_flips
+from physmotion.keypoints.layouts import get_layout
 from physmotion.keypoints.noise import NoiseParams, noise_params
 
 _LOG = logging.getLogger(__name__)
@@ -461,6 +463,8 @@ class KeypointsConfig:
     camera: dict[str, Any] = field(default_factory=dict)
     preset: str = "hmr"
     noise: dict[str, Any] = field(default_factory=dict)
+    # find and undo whole-body left/right flips before the detections are written
+    repair_flips: bool = True
     # detectors on real video (physmotion.keypoints.video; a video dataset's `backend` key)
     video: dict[str, Any] = field(default_factory=dict)
 
@@ -509,6 +513,7 @@ def _artifact_datasets(
         "noise/clean3d": (det["clean3d"], "m (camera frame, root-relative)"),
         "noise/outlier": (det["outlier"], "bool"),
         "noise/flip": (det["flip"], "bool"),
+        "flips/repaired": (det["flips_repaired"], "bool: left/right labels swapped back"),
         "noise/visible": (det["visible"], "bool"),
         "noise/scale": (det["scale"], "1"),
         "noise/bone_lengths": (det["bone_lengths"], "m"),
@@ -561,12 +566,18 @@ def make_keypoints_artifact(
     attrs = sequence_attrs(art, metadata)
     rng_name = "/".join(str(attrs.get(k, "")) for k in ("dataset", "subject", "sequence", "chunk"))
     det = simulate_keypoints(gt, camera, in_fps, params, sequence_rng(cfg.seed, rng_name))
+    det["keypoints2d"], det["keypoints3d"], det["confidence"], found = find_and_repair_flips(
+        det["keypoints2d"], det["keypoints3d"], det["confidence"], get_layout("physmotion24"),
+        repair=cfg.repair_flips,
+    )  # fmt: skip
+    det["flips_repaired"] = found & cfg.repair_flips
     n_conf = float((det["confidence"] > 0).mean())
     log.info(
         "keypoints: %d frames, preset %s, seed %d (%s), person %.0f px high, %.1f%% keypoints "
-        "visible, %.2f%% outliers, %.2f%% flipped frames",
+        "visible, %.2f%% outliers, %.2f%% flipped frames (%d repaired, %d of them flipped)",
         det["keypoints2d"].shape[0], cfg.preset, cfg.seed, rng_name, det["person_height_px"],
         100 * n_conf, 100 * det["outlier"].mean(), 100 * det["flip"].mean(),
+        int(det["flips_repaired"].sum()), int((det["flips_repaired"] & det["flip"]).sum()),
     )  # fmt: skip
     det["camera/K"] = camera.K
     det["camera/R"] = camera.R
@@ -583,6 +594,7 @@ def make_keypoints_artifact(
             "camera": camera_config,
             "preset": cfg.preset,
             "noise": cfg.noise,
+            "repair_flips": cfg.repair_flips,
         },
         inputs=[str(ingest_path)],
         attrs={

@@ -235,7 +235,11 @@ def make_video_keypoints_artifact(
             dets = detect_video(detector, video_path, first, last, progress=lambda n: bar.update(1))
     finally:
         detector.close()
-    repair = bool((keypoints_config.get("video") or {}).get("repair_flips", True))
+    repair = bool(
+        (keypoints_config.get("video") or {}).get(
+            "repair_flips", keypoints_config.get("repair_flips", True)
+        )
+    )
     out = video_keypoints(dets, fps, start, stop, calibrated, dataset.get("focal_px"), repair)
     found = float((dets.confidence.max(axis=1) > 0).mean())
     log.info(

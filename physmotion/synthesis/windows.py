@@ -235,11 +235,13 @@ def dataset_entries(
     """The entries ``build_dataset`` needs for ``source``, from a chunk table (columns
     ``dataset subject sequence chunk split``, optional ``synth_split``; as
     physmotion.workflow.dag.build_chunk_table): the source's artifact of every train chunk and the
-    ground truth (``ingest.h5``) of every val chunk, under
+    ground truth (``ingest.h5``) of every val chunk (``test`` chunks take no part), under
     ``results/{dataset}/{subject}/{sequence}/{chunk}/``."""
     splits = synthesis_split(chunks)
     out = []
     for (_, row), split in zip(chunks.iterrows(), splits, strict=True):
+        if split not in ("train", "val"):  # test: nothing is trained or chosen on it
+            continue
         src = source if split == "train" else GT_SOURCE
         stage = SOURCE_STAGES.get(src, src)
         where = Path(results, row["dataset"], row["subject"], row["sequence"], row["chunk"])

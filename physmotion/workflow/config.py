@@ -70,3 +70,18 @@ def dataset_skeleton_options(dataset: Mapping[str, Any], skeleton_name: str | No
     opts.update(skeletons[name])
     opts["name"] = name
     return opts
+
+
+def dataset_keypoints_section(
+    section: Mapping[str, Any], dataset: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The ``keypoints`` section that a dataset's simulated chunks use: the dataset's own
+    ``preset`` instead of ``keypoints.preset`` and its ``noise`` overrides applied over
+    ``keypoints.noise``, where it gives them (docs/datasets.md "Splits"), so one run can hold
+    several presets."""
+    out = dict(section)
+    if "preset" in dataset:
+        out["preset"] = dataset["preset"]
+    if "noise" in dataset:
+        out["noise"] = {**(section.get("noise") or {}), **(dataset.get("noise") or {})}
+    return out

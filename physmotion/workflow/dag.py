@@ -12,7 +12,7 @@ from typing import Any
 import pandas as pd
 
 from physmotion.errors import InputError
-from physmotion.io.sheet import read_sheet
+from physmotion.io.sheet import SPLITS, read_sheet
 from physmotion.workflow.chunking import chunk_bounds, chunk_name
 from physmotion.workflow.config import dataset_skeleton_options
 
@@ -22,8 +22,13 @@ def enabled_datasets(config: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
 
 
 def fitted_datasets(config: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
-    """The enabled datasets whose chunks are fitted (not ``fit: false``, priors only)."""
-    return {n: d for n, d in enabled_datasets(config).items() if d.get("fit", True)}
+    """The enabled datasets whose chunks are fitted (not ``fit: false``, priors only; not an
+    empty ``fit_splits``)."""
+    return {
+        n: d
+        for n, d in enabled_datasets(config).items()
+        if d.get("fit", True) and d.get("fit_splits", SPLITS)
+    }
 
 
 def sequence_frames(path: str, fmt: str, options: Mapping[str, Any], fps: float) -> int:
@@ -156,8 +161,10 @@ def build_chunk_table(config: Mapping[str, Any]) -> pd.DataFrame:
                         "format": ds["format"],
                         "skeleton_options": options,
                         "ground_offset_m": float(ds.get("ground_offset_m", 0.0)),
-                        # fit: false = only the priors learn from the dataset (no fit targets)
-                        "fit": bool(ds.get("fit", True)),
+                        # fit: false = only the priors learn from the dataset (no fit
+                        # targets); fit_splits: only chunks of these splits are fitted
+                        "fit": bool(ds.get("fit", True))
+                        and seq["split"] in ds.get("fit_splits", SPLITS),
                         "camera": str(seq.get("camera") or ""),
                         # h36m with a video backend: the take's video (keypoints), else ""
                         "video": video,

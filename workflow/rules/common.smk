@@ -2,7 +2,12 @@
 import sys
 
 from physmotion.workflow import cluster as cluster_model
-from physmotion.workflow.config import ConfigError, load_schema, validate_config
+from physmotion.workflow.config import (
+    ConfigError,
+    dataset_keypoints_section,
+    load_schema,
+    validate_config,
+)
 from physmotion.evaluation.rates import evaluation_rates
 from physmotion.workflow.dag import build_chunk_table, enabled_datasets, fitted_datasets
 from physmotion.keypoints.noise import noise_params
@@ -13,6 +18,13 @@ from physmotion.synthesis.settings import workflow_train_config
 try:
     validate_config(config, load_schema(os.path.join(workflow.basedir, "workflow/schemas/config.schema.yaml")))
     noise_params(config["keypoints"]["preset"], config["keypoints"].get("noise", {}))
+    for _name, _dataset in enabled_datasets(config).items():  # a dataset's own preset / noise
+        if "preset" in _dataset or "noise" in _dataset:
+            _section = dataset_keypoints_section(config["keypoints"], _dataset)
+            try:
+                noise_params(_section["preset"], _section.get("noise", {}))
+            except InputError as exc:
+                raise InputError(f"datasets.{_name}: {exc}") from exc
     evaluation_rates(config["fps"], config["evaluate"].get("extra_fps"))
     SYNTHESIS_TRAIN = workflow_train_config(config.get("synthesis") or {})  # synthesis.train
     CHUNKS = build_chunk_table(config)
@@ -60,7 +72,8 @@ def chunk_meta(wc):
 
 
 def all_chunk_outputs(name):
-    """`name` of every chunk that is fitted (datasets with `fit: false` feed the priors only)."""
+    """`name` of every chunk that is fitted (datasets with `fit: false` feed the priors only, and
+    a dataset's `fit_splits` names the splits whose chunks it fits)."""
     rows = CHUNKS[CHUNKS["fit"]]
     return [
         f"{R}/{d}/{s}/{q}/{c}/{name}"
@@ -70,7 +83,7 @@ def all_chunk_outputs(name):
 
 def dataset_chunk_outputs(name):
     def inner(wc):
-        sub = CHUNKS[CHUNKS["dataset"] == wc.dataset]
+        sub = CHUNKS[(CHUNKS["dataset"] == wc.dataset) & CHUNKS["fit"]]
         return [f"{R}/{wc.dataset}/{s}/{q}/{c}/{name}" for s, q, c in
                 sub[["subject", "sequence", "chunk"]].itertuples(index=False)]
 

@@ -97,8 +97,11 @@ def keypoints_options(wc):
     if dataset.get("backend") == "precomputed":  # no `keypoints` setting concerns a file
         row = chunk_row(wc)
         return {**chunk_meta(wc), "backend": "precomputed", "fps": config["fps"],
-                "chunk_start": int(row["start"]), "chunk_stop": int(row["stop"])}
+                "chunk_start": int(row["start"]), "chunk_stop": int(row["stop"]),
+                "repair_flips": bool(config["keypoints"].get("repair_flips", True))}
     section = config["keypoints"]
+    if not from_video(dataset):  # the dataset's own noise preset and overrides, if any
+        section = dataset_keypoints_section(section, dataset)
     if not from_video(dataset):  # the video detectors' settings do not concern the simulator
         section = {k: v for k, v in section.items() if k != "video"}
     if from_video(dataset) and dataset.get("backend") == "onnx":

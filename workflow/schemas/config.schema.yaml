@@ -58,6 +58,16 @@ properties:
         enabled: {type: boolean, default: true}
         ground_offset_m: {type: number, default: 0.0}
         fit: {type: boolean, default: true, description: "false: only the priors learn from this dataset (no fits, tables or plots of its chunks)"}
+        fit_splits:
+          type: array
+          items: {enum: [train, val, test]}
+          uniqueItems: true
+          description: "only the chunks of these sheet splits are fitted, scored and tabled (default: every split); the priors still learn from the train rows (config/benchmark.yaml: [val, test])"
+        preset: {enum: [hmr, blazepose], description: "backend simulated: this dataset's detection noise preset instead of keypoints.preset, so one run can hold both (docs/keypoints.md)"}
+        noise:
+          type: object
+          description: "backend simulated: overrides of the preset's noise parameters for this dataset, applied over keypoints.noise (names in docs/keypoints.md)"
+          additionalProperties: {type: [number, boolean, array]}
         backend: {enum: [simulated, blazepose, onnx, precomputed, trajectory], description: "where the chunk's detections come from. simulated (the default for bvh, h36m, trc): a virtual (h36m: the real) camera and the noise model on the ground truth; video: blazepose or onnx, the pose detector (keypoints.video.<backend> has its options); h36m: the same on the release's videos <subject>/Videos/<take>.<camera>.mp4; precomputed (bvh, h36m, trc, video): a detections file per sequence, sheet column `detections` (h36m: the `detections` pattern; docs/detections.md); trajectory (trc): the TRC's 3D trajectories themselves as world-frame 3D detections, confidence 1"}
         detections: {type: string, description: "h36m with backend precomputed: each take's detections file, a pattern relative to the root with the fields {subject}, {take} (as the release names it), {sequence} (our spelling) and {camera}, e.g. '{subject}/Detections/{take}.{camera}.h5' (docs/detections.md)"}
         calibration: {type: string, description: "video: a Pose2Sim calibration TOML (z-up scene frame); the sheet column `camera` names the table"}
@@ -122,6 +132,7 @@ properties:
           height_m: {type: number}
           azimuth_deg: {type: number}
       preset: {enum: [hmr, blazepose]}
+      repair_flips: {type: boolean, default: true, description: "find and undo whole-body left/right label flips (physmotion/keypoints/flips.py) in simulated and precomputed detections, as the video detectors do (keypoints.video.repair_flips); the repaired frames are recorded in keypoints.h5 `flips/repaired`"}
       noise:
         type: object
         description: overrides of the preset's noise parameters (names in docs/keypoints.md)
