@@ -125,6 +125,24 @@ class NoiseParams:
     confidence_range: tuple[float, float] = (0.7, 1.0)
     confidence_error_slope: float = 1.0
     confidence_sigma: float = 0.05
+    # -- later components (each its own random stream; zero: off) --
+    # 2D error shared with the 3D (one network makes both): weight of the projection of the
+    # noisy 3D (placed at the true root, without scale and outliers) in the 2D keypoints; the
+    # 2D parameters above are then the independent part.
+    shared_2d: float = 0.0
+    # per-sequence factor (1 - compression) (1 + sigma n_b) on each bone's camera-depth
+    # component, the bone's length kept: errs most where a bone points along the optical axis
+    depth_compression: float = 0.0
+    depth_stretch_sigma: float = 0.0
+    # depth-sign ambiguity: episodes per limb (arm, leg below the shoulder / hip) mirrored in
+    # depth about the limb's root (rate per limb and second, mean duration)
+    limb_depth_flip_rate_hz: float = 0.0
+    limb_depth_flip_s: float = 0.3
+    # dropouts: bursts per keypoint with confidence 0 (fraction of keypoint-frames, duration)
+    dropout_rate: float = 0.0
+    dropout_burst_s: float = 0.2
+    # confidence loss per unit of 3D error (in person heights), added to the 2D error's
+    confidence_error_3d_weight: float = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -145,13 +163,21 @@ class NoiseParams:
                 raise InputError(f"keypoints.noise.{f.name}: must be finite, got {value}")
             if f.name not in ("bone_ratio_mean",) and any(float(v) < 0 for v in values):
                 raise InputError(f"keypoints.noise.{f.name}: must be >= 0, got {value}")
-        for name in ("drift_jump_fraction_2d", "dir_jump_fraction", "common_mode_2d"):
+        for name in (
+            "drift_jump_fraction_2d", "dir_jump_fraction", "common_mode_2d", "shared_2d",
+            "depth_compression",
+        ):  # fmt: skip
             if getattr(self, name) > 1:
                 raise InputError(f"keypoints.noise.{name}: must be in [0, 1]")
         if self.adjacent_corr_2d > 0.5:
             raise InputError("keypoints.noise.adjacent_corr_2d: must be in [0, 0.5]")
-        if self.outlier_rate >= 1:
-            raise InputError("keypoints.noise.outlier_rate: must be in [0, 1)")
+        for name in ("outlier_rate", "dropout_rate"):
+            if getattr(self, name) >= 1:
+                raise InputError(f"keypoints.noise.{name}: must be in [0, 1)")
+        if self.limb_depth_flip_rate_hz * self.limb_depth_flip_s >= 1:
+            raise InputError(
+                "keypoints.noise: limb_depth_flip_rate_hz x limb_depth_flip_s must be < 1"
+            )
         if self.outlier_p90_h < self.outlier_median_h:
             raise InputError("keypoints.noise.outlier_p90_h: must be >= outlier_median_h")
         if min(self.bone_ratio_mean) <= 0:

@@ -97,6 +97,8 @@ _STREAMS = (
     "bias2d", "drift2d", "white2d", "common2d_bias", "common2d_drift", "bones", "dir_bias",
     "dir_drift", "joint3d_drift", "joint3d_white", "frame", "scale_bias", "scale_drift",
     "outliers", "flips", "confidence", "confidence_outlier",
+    # appended (later components), so the streams above draw as before
+    "depth_stretch", "limb_depth_flips", "dropouts",
 )  # fmt: skip
 
 
@@ -159,18 +161,22 @@ def _outlier_bursts(
     return outlier, out2d, out3d
 
 
-def _keypoints_3d(
-    streams: Mapping[str, np.random.Generator],
-    p: NoiseParams,
-    joints: np.ndarray,
-    camera: Camera,
-    fps: float,
-    out3d: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The noisy 3D keypoints (camera frame, pelvis-relative, times the scale), the biased bone
-    lengths (n, 23, 1) and the per-frame scale (n,) (module docstring, "3D")."""
-    n = joints.shape[0]
-    axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
+#: The limbs whose depth sign a monocular network can get wrong (``limb_depth_flip_*``): the
+#: bones (child joints) of each arm and leg below the shoulder / hip.
+LIMB_BONES: tuple[tuple[str, ...], ...] = tuple(
+    tuple(f"{side}_{j}" for j in chain)
+    for chain in (("elbow", "wrist", "hand"), ("knee", "ankle", "foot"))
+    for side in ("left", "right")
+)
+
+
+def _biased_bones(
+    streams: Mapping[str, np.random.Generator], p: NoiseParams, joints: np.ndarray, camera: Camera
+) -> tuple[np.ndarray, np.ndarray]:
+    """The GT bone vectors in camera axes scaled by the per-sequence length ratios (n, 23, 3)
+    and their lengths (n, 23, 1); with ``depth_stretch_*``, each bone's camera-depth component
+    times its per-sequence factor, the length kept (the bone turns towards or away from the
+    image plane, most where it points along the optical axis)."""
     g = streams["bones"]
     ratio = np.asarray(p.bone_ratio_mean) * (1.0 + _normal(g, (_B,), p.bone_ratio_sigma))
     ratio = 0.5 * (ratio + ratio[_MIRROR[1:] - 1])  # left/right symmetric
@@ -178,6 +184,40 @@ def _keypoints_3d(
     bone_vec = world_to_camera_direction(joints[:, 1:] - joints[:, _PARENTS[1:]], camera)
     bone_vec = bone_vec * ratio[None, :, None]
     bone_len = np.linalg.norm(bone_vec, axis=-1, keepdims=True)
+    if p.depth_compression > 0 or p.depth_stretch_sigma > 0:
+        factor = (1.0 - p.depth_compression) * (
+            1.0 + _normal(streams["depth_stretch"], (_B,), p.depth_stretch_sigma)
+        )
+        stretched = bone_vec * np.where(np.arange(3) == 2, np.maximum(factor, 0.0)[:, None], 1.0)
+        norm = np.linalg.norm(stretched, axis=-1, keepdims=True)
+        bone_vec = np.where(norm > 1e-12, stretched * bone_len / np.maximum(norm, 1e-12), bone_vec)
+    return bone_vec, bone_len
+
+
+def limb_depth_flips(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> np.ndarray:
+    """(n, 4) True where a limb of :data:`LIMB_BONES` is mirrored in depth (episodes)."""
+    if p.limb_depth_flip_rate_hz <= 0:
+        return np.zeros((n, len(LIMB_BONES)), dtype=bool)
+    mean_on = max(1.0, p.limb_depth_flip_s * fps)
+    mean_off = max(0.0, fps / p.limb_depth_flip_rate_hz - mean_on)
+    return burst_mask(g, n, len(LIMB_BONES), mean_on, mean_off)[0]
+
+
+def _keypoints_3d(
+    streams: Mapping[str, np.random.Generator],
+    p: NoiseParams,
+    joints: np.ndarray,
+    camera: Camera,
+    fps: float,
+    out3d: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The noisy 3D keypoints ``kp3d`` (camera frame, pelvis-relative, times the scale), the
+    biased bone lengths ``bone_len`` (n, 23, 1), the per-frame ``scale`` (n,), the limbs'
+    ``depth_flip`` (n, 4) and ``metric``: ``kp3d`` without the scale and the outliers, the
+    pose the shared 2D error projects (module docstring, "3D")."""
+    n = joints.shape[0]
+    axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
+    bone_vec, bone_len = _biased_bones(streams, p, joints, camera)
     dir_mult = np.asarray(p.dir_multiplier)[None, :, None] * axis_scale
     dir_err = _normal(streams["dir_bias"], (1, _B, 3), p.dir_bias_rad) + ar1_process(
         streams["dir_drift"], (n, _B, 3), p.dir_drift_rad, p.dir_tau_s, fps,
@@ -186,13 +226,22 @@ def _keypoints_3d(
     unit = bone_vec / np.maximum(bone_len, 1e-12) + dir_mult * dir_err
     unit /= np.maximum(np.linalg.norm(unit, axis=-1, keepdims=True), 1e-12)
     bone_vec = np.where(bone_len > 1e-12, bone_len * unit, bone_vec)
+    depth_flip = limb_depth_flips(streams["limb_depth_flips"], p, n, fps)
+    for limb, bones in enumerate(LIMB_BONES):  # the limb mirrored about its root's depth
+        if not depth_flip[:, limb].any():
+            continue
+        idx = [skeleton.JOINT_NAMES.index(b) - 1 for b in bones]
+        bone_vec[:, idx, 2] = np.where(depth_flip[:, limb, None], -1.0, 1.0) * bone_vec[:, idx, 2]
     kp3d = np.zeros((n, _J, 3))
     for j in range(1, _J):  # parents precede children: one pass down the tree
         kp3d[:, j] = kp3d[:, _PARENTS[j]] + bone_vec[:, j - 1]
     jitter = ar1_process(
         streams["joint3d_drift"], (n, _J, 3), p.joint_drift_3d_m * axis_scale, p.joint_tau_3d_s, fps
     )
-    jitter = jitter + _normal(streams["joint3d_white"], (n, _J, 3), p.joint_white_3d_m) + out3d
+    jitter = jitter + _normal(streams["joint3d_white"], (n, _J, 3), p.joint_white_3d_m)
+    own = out3d.copy()
+    own[:, 0] = 0.0
+    jitter = jitter + out3d
     jitter[:, 0] = 0.0  # the output is pelvis-relative
     kp3d += jitter
     # Out-of-plane tilts (about camera x and y) are ambiguous, the in-plane roll is fixed by
@@ -202,11 +251,41 @@ def _keypoints_3d(
         / np.array([1.0, 1.0, max(1.0, p.depth_factor_3d)])
     )
     kp3d = kp3d @ frame_rot.T
+    metric = kp3d - own @ frame_rot.T
     scale = (1.0 + _normal(streams["scale_bias"], (), p.scale_bias_sigma)) * (
         1.0 + ar1_process(streams["scale_drift"], (n,), p.scale_sigma, p.scale_tau_s, fps)
     )
     kp3d *= scale[:, None, None]
-    return kp3d, bone_len, scale
+    return {
+        "kp3d": kp3d, "bone_len": bone_len, "scale": scale, "metric": metric,
+        "depth_flip": depth_flip,
+    }  # fmt: skip
+
+
+def _keypoints_2d(
+    p: NoiseParams,
+    camera: Camera,
+    cam_joints: np.ndarray,
+    clean2d: np.ndarray,
+    metric: np.ndarray,
+    own2d_px: np.ndarray,
+    h_px: float,
+    h_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The 2D keypoints: the exact projection plus ``shared_2d`` times the projected 3D error
+    (the noisy 3D ``metric`` placed at the true root) plus the 2D model's own error
+    ``own2d_px``; and the (n, 24) error the confidence tracks, in units of ``h``: the 2D
+    error, plus ``confidence_error_3d_weight`` times the 3D error in person heights."""
+    if p.shared_2d > 0:
+        shared = project_camera(metric + cam_joints[:, :1], camera) - clean2d
+        kp2d = clean2d + p.shared_2d * shared + own2d_px
+    else:
+        kp2d = clean2d + own2d_px
+    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    if p.confidence_error_3d_weight > 0:
+        err3d = np.linalg.norm(metric - (cam_joints - cam_joints[:, :1]), axis=-1)
+        err_h = err_h + p.confidence_error_3d_weight * err3d / max(h_m, 1e-6)
+    return kp2d, err_h
 
 
 def _confidence(
@@ -242,6 +321,24 @@ def _flip_frames(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> 
             )
         flip = burst_mask(g, n, 1, mean_on, mean_off)[0][:, 0]
     return flip
+
+
+def _dropouts(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> np.ndarray:
+    """(n, 24) True in a keypoint's dropout bursts (confidence 0: the detector lost it)."""
+    if p.dropout_rate <= 0:
+        return np.zeros((n, _J), dtype=bool)
+    mean_on = max(1.0, p.dropout_burst_s * fps)
+    return burst_mask(g, n, _J, mean_on, mean_on * (1.0 - p.dropout_rate) / p.dropout_rate)[0]
+
+
+def _swap_labels(flip: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
+    """Copies of the per-keypoint ``arrays`` (n, 24, ...) with the left/right labels of the
+    ``flip`` frames swapped (``skeleton.MIRROR``)."""
+    out = [a.copy() for a in arrays]
+    if flip.any():
+        for a in out:
+            a[flip] = a[flip][:, _MIRROR]
+    return out
 
 
 def _checked_joints(gt: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
@@ -304,21 +401,18 @@ def simulate_keypoints(
 
     err2d_h = _error_2d(streams, params, n, fps)
     outlier, out2d, out3d = _outlier_bursts(streams["outliers"], params, n, fps, h_m)
-    kp2d = clean2d + h_px * (err2d_h + out2d)
-    kp3d, bone_len, scale = _keypoints_3d(streams, params, joints, camera, fps, out3d)
-    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    d3 = _keypoints_3d(streams, params, joints, camera, fps, out3d)
+    kp3d = d3["kp3d"]
+    kp2d, err_h = _keypoints_2d(
+        params, camera, cam_joints, clean2d, d3["metric"], h_px * (err2d_h + out2d), h_px, h_m
+    )
     conf = _confidence(streams, params, err_h, outlier)
+    dropout = _dropouts(streams["dropouts"], params, n, fps)
 
     # Whole-body left/right label flips.
     flip = _flip_frames(streams["flips"], params, n, fps)
-    front = in_front.copy()
-    if flip.any():
-        kp2d[flip] = kp2d[flip][:, _MIRROR]
-        kp3d[flip] = kp3d[flip][:, _MIRROR]
-        conf[flip] = conf[flip][:, _MIRROR]
-        outlier = outlier.copy()
-        outlier[flip] = outlier[flip][:, _MIRROR]
-        front[flip] = front[flip][:, _MIRROR]
+    kp2d, kp3d, conf, outlier, front = _swap_labels(flip, kp2d, kp3d, conf, outlier, in_front)
+    conf = np.where(dropout, 0.0, conf)  # dropouts: output-label order, after the flips
 
     # Keypoints outside the image, or joints behind the camera, have confidence 0.
     visible = in_image(kp2d, camera) & front & np.isfinite(kp2d).all(axis=-1)
@@ -330,9 +424,11 @@ def simulate_keypoints(
         "clean3d": cam_joints - cam_joints[:, :1],
         "outlier": outlier,
         "flip": flip,
-        "scale": scale,
         "visible": visible,
-        "bone_lengths": np.median(bone_len[..., 0], axis=0),
+        "dropout": dropout,
+        "limb_depth_flip": d3["depth_flip"],
+        "scale": d3["scale"],
+        "bone_lengths": np.median(d3["bone_len"][..., 0], axis=0),
         "person_height_px": np.float64(h_px),
         "person_height_m": np.float64(h_m),
     }
@@ -402,6 +498,8 @@ def _artifact_datasets(
         "noise/flip": (det["flip"], "bool"),
         "noise/visible": (det["visible"], "bool"),
         "noise/scale": (det["scale"], "1"),
+        "noise/dropout": (det["dropout"], "bool"),
+        "noise/limb_depth_flip": (det["limb_depth_flip"], "bool (left/right arm, left/right leg)"),
         "noise/bone_lengths": (det["bone_lengths"], "m"),
         "noise/person_height_px": (det["person_height_px"], "px"),
         "noise/person_height_m": (det["person_height_m"], "m"),
