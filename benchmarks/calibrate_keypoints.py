@@ -255,6 +255,12 @@ def main() -> None:
             for preset in args.presets:
                 for seed in range(args.seeds):
                     rows.append(run_one(config, gt, meta, preset, seed, args))
+                    r = rows[-1]
+                    print(
+                        f"{preset} {seed} {r['sequence']}: smooth {r['smooth_mpjpe']:.1f} "
+                        f"kinfit {r.get('kinfit_mpjpe', float('nan')):.1f} mm",
+                        flush=True,
+                    )
     table = pd.DataFrame(rows)
     if args.csv:
         table.to_csv(args.csv, index=False)

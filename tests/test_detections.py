@@ -20,6 +20,8 @@ from physmotion.cameras.camera import look_at_camera, project, world_to_camera
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact, write_artifact
 from physmotion.keypoints.noise import (
+    BLAZEPOSE_FLIP_RATE_HZ,
+    BLAZEPOSE_INDEPENDENT_2D,
     BLAZEPOSE_MODEL_PATH,
     HMR,
     NoiseParams,
@@ -327,16 +329,21 @@ def test_blazepose_mapping_from_measured_model():
     )
     # The Gaussian part of the mixture reproduces the measured small innovations at 60 fps.
     rho = d2["ar1_rho_at_60fps"]
-    var = p.drift_2d_h**2 * (1 - rho**2)
+    # (the measured 2D error is shared with the 3D in part: the independent 2D drift and bias
+    # are the measured ones times BLAZEPOSE_INDEPENDENT_2D, docs/keypoints.md)
+    var = (p.drift_2d_h / BLAZEPOSE_INDEPENDENT_2D) ** 2 * (1 - rho**2)
     prob = 1 - math.exp(-p.drift_jump_rate_2d_hz / 60.0)
     small = math.sqrt((1 - p.drift_jump_fraction_2d) * var / (1 - prob))
     assert small == pytest.approx(d2["ar1_innovations"]["gaussian_sigma"], rel=0.1)
-    assert p.white_2d_h == d2["white_sigma"] and p.bias_2d_h == d2["per_joint_clip_bias_sigma"]
+    assert p.white_2d_h == d2["white_sigma"]
+    assert p.bias_2d_h == pytest.approx(BLAZEPOSE_INDEPENDENT_2D * d2["per_joint_clip_bias_sigma"])
     assert p.joint_white_3d_m == pytest.approx(d3["white_sigma"] / 1000.0)
     assert p.depth_factor_3d == d3["depth_over_lateral_rms"]
     assert p.scale_sigma == d3["per_frame_scale_std"]
     assert p.outlier_rate == d2["outliers"]["rate"]
-    assert p.flip_rate_hz == d2["left_right_flip"]["whole_body_episodes_per_view_second"]
+    # flips: the rate of the three Pose2Sim views (28 of 300 frames), above the model's 0.15
+    assert p.flip_rate_hz == BLAZEPOSE_FLIP_RATE_HZ
+    assert p.flip_rate_hz > d2["left_right_flip"]["whole_body_episodes_per_view_second"]
     assert p.bone_ratio_mean[skeleton.JOINT_NAMES.index("left_wrist") - 1] == 0.82
     # It runs at the workflow's rate and stays finite.
     det, _ = simulate(make_gt(300), p)

@@ -14,7 +14,7 @@ from test_detections import FPS, make_gt, only, simulate
 from physmotion.body import skeleton
 from physmotion.cameras.camera import project_camera, world_to_camera
 from physmotion.errors import InputError
-from physmotion.keypoints.noise import HMR, NoiseParams
+from physmotion.keypoints.noise import HMR, NoiseParams, blazepose_params
 from physmotion.keypoints.simulated import LIMB_BONES
 
 NAMES = skeleton.JOINT_NAMES
@@ -148,14 +148,16 @@ CHANGES = {
 
 @pytest.mark.parametrize("name", sorted(NEW))
 def test_a_new_component_leaves_the_others_bit_identical(gt, name):
-    base = dataclasses.replace(HMR, flip_rate_hz=0.2)
+    base = dataclasses.replace(HMR, flip_rate_hz=0.2, **dict.fromkeys(NEW, 0.0))
     off, _ = simulate(gt, base)
     on, _ = simulate(gt, dataclasses.replace(base, **{name: NEW[name]}))
     changed = {k for k in off if not np.array_equal(off[k], on[k])}
     assert changed and changed <= CHANGES[name]
 
 
-def test_new_components_are_validated():
+def test_presets_use_the_new_components_and_validation():
+    for p in (HMR, blazepose_params()):
+        assert p.shared_2d > 0 and p.flip_rate_hz > 0 and p.dropout_rate > 0
     for bad in ({"shared_2d": 1.5}, {"dropout_rate": 1.0}, {"limb_depth_flip_rate_hz": 5.0}):
         with pytest.raises(InputError):
             NoiseParams(**bad)

@@ -194,24 +194,28 @@ class NoiseParams:
         }
 
 
-#: The HMR-class preset (calibration: docs/keypoints.md).
+#: The HMR-class preset (calibration: docs/keypoints.md, "Error structure"). One network makes
+#: the 2D and the 3D (paper 3.1, Iqbal et al.'s 2.5D heatmaps): the 2D keypoints are the
+#: projection of the noisy 3D plus a small independent part; the 3D error is depth-dominated
+#: (the image fixes the lateral part), with per-bone depth compression/stretch and limb
+#: depth-sign episodes the 2D cannot reveal; small rates of whole-body flips and dropouts.
 HMR = NoiseParams(
-    white_2d_h=0.006,
-    bias_2d_h=0.007,
-    drift_2d_h=0.010,
+    white_2d_h=0.002,
+    bias_2d_h=0.002,
+    drift_2d_h=0.003,
     drift_tau_2d_s=0.08,
     common_mode_2d=0.1,
     adjacent_corr_2d=0.3,
     joint_multiplier_2d=JOINT_MULTIPLIER_2D,
     bone_ratio_sigma=0.05,
-    dir_bias_rad=0.12,
-    dir_drift_rad=0.06,
+    dir_bias_rad=0.04,
+    dir_drift_rad=0.025,
     dir_tau_s=0.6,
     dir_multiplier=_bone_direction_multiplier(BLAZEPOSE_BONE_DIRECTION_DEG),
     joint_white_3d_m=0.0025,
     joint_drift_3d_m=0.0,
     joint_tau_3d_s=0.1,
-    depth_factor_3d=2.0,
+    depth_factor_3d=7.0,
     frame_rotation_sigma_deg=4.0,
     scale_sigma=0.02,
     scale_tau_s=0.05,
@@ -220,7 +224,35 @@ HMR = NoiseParams(
     outlier_burst_s=0.1,
     outlier_median_h=0.07,
     outlier_p90_h=0.17,
+    flip_rate_hz=0.05,
+    flip_duration_s=0.3,
+    shared_2d=1.0,
+    depth_compression=0.15,
+    depth_stretch_sigma=0.15,
+    limb_depth_flip_rate_hz=0.15,
+    limb_depth_flip_s=0.3,
+    dropout_rate=0.01,
+    dropout_burst_s=0.2,
+    confidence_error_3d_weight=0.5,
 )
+
+# The error structure of the blazepose preset (not in the measured model: docs/keypoints.md,
+# "Error structure"). BlazePose's 3D (world landmarks) is a regression head beside its 2D
+# heatmaps, so only part of its lateral 3D error is in the 2D: shared 0.5, the independent 2D
+# (bias, drift) scaled by 0.7 so the total 2D error stays near the measured one; the rest as
+# the hmr preset, whole-body flips at the rate of the three Pose2Sim views (28 of 300 frames).
+BLAZEPOSE_STRUCTURE: dict[str, float] = {
+    "shared_2d": 0.5,
+    "depth_compression": 0.1,
+    "depth_stretch_sigma": 0.15,
+    "limb_depth_flip_rate_hz": 0.15,
+    "limb_depth_flip_s": 0.3,
+    "dropout_rate": 0.02,
+    "dropout_burst_s": 0.2,
+    "confidence_error_3d_weight": 0.5,
+}
+BLAZEPOSE_INDEPENDENT_2D = 0.7
+BLAZEPOSE_FLIP_RATE_HZ = 0.28
 
 # Calibrated constants of the BlazePose mapping (docs/keypoints.md, "Calibration"): the mean
 # over bones of the per-axis sigma of the bone-direction perturbation (rad), set so the raw 3D
@@ -312,8 +344,8 @@ def blazepose_params(path: str | os.PathLike = BLAZEPOSE_MODEL_PATH) -> NoisePar
     flip = d2["left_right_flip"]
     return NoiseParams(
         white_2d_h=float(d2["white_sigma"]),
-        bias_2d_h=float(d2["per_joint_clip_bias_sigma"]),
-        drift_2d_h=float(d2["ar1_stationary_sigma"]),
+        bias_2d_h=BLAZEPOSE_INDEPENDENT_2D * float(d2["per_joint_clip_bias_sigma"]),
+        drift_2d_h=BLAZEPOSE_INDEPENDENT_2D * float(d2["ar1_stationary_sigma"]),
         drift_tau_2d_s=_tau(rho2),
         drift_jump_rate_2d_hz=MEASURED_FPS * float(inn2["jump_prob_per_frame"]),
         drift_jump_fraction_2d=_jump_fraction(
@@ -347,8 +379,9 @@ def blazepose_params(path: str | os.PathLike = BLAZEPOSE_MODEL_PATH) -> NoisePar
         outlier_median_h=float(out["magnitude_median"]),
         outlier_p90_h=float(out["magnitude_p90"]),
         outlier_confidence=(0.05, 0.5),
-        flip_rate_hz=float(flip["whole_body_episodes_per_view_second"]),
+        flip_rate_hz=BLAZEPOSE_FLIP_RATE_HZ,
         flip_duration_s=float(flip["episode_duration_s"]),
+        **BLAZEPOSE_STRUCTURE,
     )
 
 
