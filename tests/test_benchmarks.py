@@ -28,3 +28,10 @@ def test_init_error_levels_benchmark_runs_on_one_sequence():
         "init_error_levels.py", "--seeds", "1", "--presets", "hmr", "--sequences", "1"
     )
     assert "mpjpe_mm" in out and "smooth" in out
+
+
+def test_calibrate_keypoints_benchmark_runs_on_one_sequence():
+    out = run_benchmark(
+        "calibrate_keypoints.py", "--presets", "blazepose", "--sequences", "1", "--no-kinfit"
+    )
+    assert "calibration (" in out and "smooth_mpjpe" in out and "flip_pct" in out

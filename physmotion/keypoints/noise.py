@@ -1,9 +1,12 @@
 """The noise model of the simulated detections (:mod:`physmotion.keypoints.simulated`): its
 parameters (:class:`NoiseParams`, every component, zero disables it) and the presets.
 
-* ``hmr``: an HMR-class per-frame network (:data:`HMR`, calibrated in docs/keypoints.md);
+* ``hmr``: an HMR-class per-frame network (:data:`HMR`, calibrated in docs/keypoints.md by
+  benchmarks/calibrate_keypoints.py against the paper's Table 3, kinematic fit included);
 * ``blazepose``: mapped by :func:`blazepose_params` from the measured model
-  ``resources/noise/blazepose_noise_model.json`` (BlazePose on the Pose2Sim demo).
+  ``resources/noise/blazepose_noise_model.json`` (BlazePose on the Pose2Sim demo), with the
+  error structure (:data:`BLAZEPOSE_STRUCTURE`: the 2D/3D shared error, depth errors, dropouts)
+  and the flip rate of our three real BlazePose video views on top.
 """
 
 from __future__ import annotations

@@ -7,29 +7,42 @@ seeded noise model turns the exact projection into detections. Every component i
 of :class:`~physmotion.keypoints.noise.NoiseParams` (:mod:`physmotion.keypoints.noise`); zero
 disables it. Presets (see docs/keypoints.md for the tables and the calibration):
 
-* ``hmr``: an HMR-class per-frame network, calibrated so that the raw IK of its 3D keypoints
-  has an MPJPE of about 78 mm and an e_smooth of about 9 mm at 50 fps, 11.5 mm at 25 fps
-  (paper Table 3, HMR: 78.9 / 11.2 at 25 fps).
+* ``hmr``: an HMR-class per-frame network with the error structure of one network making
+  both the 2D and the 3D (paper 3.1, 2.5D heatmaps), calibrated (benchmarks/
+  calibrate_keypoints.py) so that the smoothed input has an MPJPE of about 80 mm and the
+  kinematic fit gains about 7 % (paper Table 3: HMR 78.9 -> 73.6 mm).
 * ``blazepose``: derived from the measured model ``resources/noise/blazepose_noise_model.json``
   (BlazePose on the Pose2Sim demo, by the shared data team) by
-  :func:`physmotion.keypoints.noise.blazepose_params`.
+  :func:`physmotion.keypoints.noise.blazepose_params`, with the error structure on top.
 
 Noise model, per component (2D in units of the person's image height ``h``, 3D in metres):
 
 * 2D, per keypoint and image coordinate: a per-sequence bias, an AR(1) drift (correlation
   time, stationary sigma, Gaussian/jump mixture innovations), white jitter; a common-mode share
   of the slow part, correlation between a keypoint and its parent; per-joint multipliers.
+  ``shared_2d`` adds that share of the 3D error: the projection of the noisy 3D (below, without
+  scale and outliers) placed at the true root, so the 2D and the 3D err together and a fit
+  reprojecting into the 2D cannot undo it; the 2D terms above are then the independent part.
 * 3D: per-sequence bone-length bias (left/right symmetric; equivalent to FK of the GT rotations
-  with biased lengths); limb-direction perturbations of every bone, a bias plus an AR(1) drift,
-  applied along the kinematic chain so bone lengths stay exact; per-joint drift and white
-  noise; the depth (camera z) component of all 3D noise multiplied by ``depth_factor_3d``; a
-  constant per-sequence rotation of the 3D frame; a per-frame scale error (AR(1)).
+  with biased lengths); a per-sequence, per-bone compression/stretch of each bone's
+  camera-depth component, its length kept (``depth_compression``, ``depth_stretch_sigma``:
+  the bones pointing at the camera err most); limb-direction perturbations of every bone, a
+  bias plus an AR(1) drift, applied along the kinematic chain so bone lengths stay exact;
+  depth-sign episodes per limb (arm / leg mirrored in depth about the shoulder / hip); per-joint
+  drift and white noise; the depth (camera z) component of all 3D noise multiplied by
+  ``depth_factor_3d``; a constant per-sequence rotation of the 3D frame; a per-frame scale
+  error (AR(1)).
 * Outliers / occlusions: bursts per keypoint (a two-state renewal process) in which the
   keypoint is displaced (2D and 3D) and its confidence is low.
+* Dropouts: bursts per keypoint with confidence 0 (the detector lost the keypoint).
 * Whole-body left/right label flips (rate per second, duration): left and right keypoints swap
   (``skeleton.MIRROR``) in 2D, 3D and confidence, with their normal (high) confidence.
-* Confidence: high (``confidence_range``) and mildly anti-correlated with the 2D error; 0 for
-  keypoints outside the image or behind the camera.
+* Confidence: high (``confidence_range``) and mildly anti-correlated with the error (the 2D
+  error, which carries the shared part, plus ``confidence_error_3d_weight`` times the 3D error);
+  0 for keypoints outside the image or behind the camera and in dropouts.
+
+Each component draws from its own random stream (``_STREAMS``; later components appended), so
+switching one on or off leaves the draws of all others unchanged.
 """
 
 from __future__ import annotations
