@@ -7,35 +7,47 @@ seeded noise model turns the exact projection into detections. Every component i
 of :class:`~physmotion.keypoints.noise.NoiseParams` (:mod:`physmotion.keypoints.noise`); zero
 disables it. Presets (see docs/keypoints.md for the tables and the calibration):
 
-* ``hmr``: an HMR-class per-frame network, calibrated so that the raw IK of its 3D keypoints
-  has an MPJPE of about 78 mm and an e_smooth of about 9 mm at 50 fps, 11.5 mm at 25 fps
-  (paper Table 3, HMR: 78.9 / 11.2 at 25 fps).
+* ``hmr``: an HMR-class per-frame network with the error structure of one network making
+  both the 2D and the 3D (paper 3.1, 2.5D heatmaps), calibrated (benchmarks/
+  calibrate_keypoints.py) so that the smoothed input has an MPJPE of about 80 mm and the
+  kinematic fit gains about 7 % (paper Table 3: HMR 78.9 -> 73.6 mm).
 * ``blazepose``: derived from the measured model ``resources/noise/blazepose_noise_model.json``
   (BlazePose on the Pose2Sim demo, by the shared data team) by
-  :func:`physmotion.keypoints.noise.blazepose_params`.
+  :func:`physmotion.keypoints.noise.blazepose_params`, with the error structure on top.
 
 Noise model, per component (2D in units of the person's image height ``h``, 3D in metres):
 
 * 2D, per keypoint and image coordinate: a per-sequence bias, an AR(1) drift (correlation
   time, stationary sigma, Gaussian/jump mixture innovations), white jitter; a common-mode share
   of the slow part, correlation between a keypoint and its parent; per-joint multipliers.
+  ``shared_2d`` adds that share of the 3D error: the projection of the noisy 3D (below, without
+  scale and outliers) placed at the true root, so the 2D and the 3D err together and a fit
+  reprojecting into the 2D cannot undo it; the 2D terms above are then the independent part.
 * 3D: per-sequence bone-length bias (left/right symmetric; equivalent to FK of the GT rotations
-  with biased lengths); limb-direction perturbations of every bone, a bias plus an AR(1) drift,
-  applied along the kinematic chain so bone lengths stay exact; per-joint drift and white
-  noise; the depth (camera z) component of all 3D noise multiplied by ``depth_factor_3d``; a
-  constant per-sequence rotation of the 3D frame; a per-frame scale error (AR(1)).
+  with biased lengths); a per-sequence, per-bone compression/stretch of each bone's
+  camera-depth component, its length kept (``depth_compression``, ``depth_stretch_sigma``:
+  the bones pointing at the camera err most); limb-direction perturbations of every bone, a
+  bias plus an AR(1) drift, applied along the kinematic chain so bone lengths stay exact;
+  depth-sign episodes per limb (arm / leg mirrored in depth about the shoulder / hip); per-joint
+  drift and white noise; the depth (camera z) component of all 3D noise multiplied by
+  ``depth_factor_3d``; a constant per-sequence rotation of the 3D frame; a per-frame scale
+  error (AR(1)).
 * Outliers / occlusions: bursts per keypoint (a two-state renewal process) in which the
   keypoint is displaced (2D and 3D) and its confidence is low.
+* Dropouts: bursts per keypoint with confidence 0 (the detector lost the keypoint).
 * Whole-body left/right label flips (rate per second, duration): left and right keypoints swap
   (``skeleton.MIRROR``) in 2D, 3D and confidence, with their normal (high) confidence.
-* Confidence: high (``confidence_range``) and mildly anti-correlated with the 2D error; 0 for
-  keypoints outside the image or behind the camera.
+* Confidence: high (``confidence_range``) and mildly anti-correlated with the error (the 2D
+  error, which carries the shared part, plus ``confidence_error_3d_weight`` times the 3D error);
+  0 for keypoints outside the image or behind the camera and in dropouts.
+
+Each component draws from its own random stream (``_STREAMS``; later components appended), so
+switching one on or off leaves the draws of all others unchanged.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import math
@@ -45,7 +57,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 
 from physmotion.body import skeleton
 from physmotion.cameras.calibration import calibrated_camera
@@ -64,8 +75,24 @@ from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, writ
 from physmotion.keypoints.flips import find_and_repair_flips
 from physmotion.keypoints.layouts import get_layout
 from physmotion.keypoints.noise import NoiseParams, noise_params
+from physmotion.keypoints.random_processes import (
+    _adjacent_mix,
+    _normal,
+    _random_unit,
+    _rotvec_matrix,
+    ar1_process,
+    ar1_rho,
+    burst_mask,
+    sequence_rng,
+)
 
 _LOG = logging.getLogger(__name__)
+
+# ar1_process, ar1_rho, burst_mask, sequence_rng: re-exported (they lived here before).
+__all__ = [
+    "BACKENDS", "KeypointsConfig", "ar1_process", "ar1_rho", "burst_mask",
+    "make_keypoints_artifact", "person_height_px", "sequence_rng", "simulate_keypoints",
+]  # fmt: skip
 
 BACKENDS: tuple[str, ...] = ("simulated",)
 
@@ -73,129 +100,6 @@ _PARENTS = np.array(skeleton.PARENTS)
 _MIRROR = np.array(skeleton.MIRROR)
 _J = skeleton.NUM_JOINTS
 _B = skeleton.NUM_BONES
-
-
-# ---------------------------------------------------------------------------------------------
-# Random processes
-# ---------------------------------------------------------------------------------------------
-
-
-def sequence_rng(seed: int, name: str) -> np.random.Generator:
-    """A generator seeded by the config ``seed`` and a stable hash of a sequence/chunk name."""
-    digest = hashlib.sha256(name.encode("utf-8")).digest()
-    return np.random.default_rng([int(seed), int.from_bytes(digest[:8], "little")])
-
-
-def ar1_rho(tau_s: float, fps: float) -> float:
-    """Lag-1 autocorrelation ``exp(-dt / tau)`` of an AR(1) process; 0 for tau <= 0 (white)."""
-    return math.exp(-1.0 / (fps * tau_s)) if tau_s > 0 else 0.0
-
-
-def ar1_process(
-    rng: np.random.Generator,
-    shape: tuple[int, ...],
-    sigma: float | np.ndarray,
-    tau_s: float,
-    fps: float,
-    jump_rate_hz: float = 0.0,
-    jump_fraction: float = 0.0,
-) -> np.ndarray:
-    """A stationary AR(1) process along axis 0, ``x_t = rho x_(t-1) + e_t``.
-
-    ``rho = exp(-1 / (fps tau_s))``; the stationary standard deviation is ``sigma`` (which may
-    broadcast against the trailing dimensions). The innovations are a mixture: with
-    probability ``p = 1 - exp(-jump_rate_hz / fps)`` per element a rare large jump that carries
-    ``jump_fraction`` of the innovation variance, otherwise a small Gaussian step: mostly smooth
-    with occasional jumps (heavy-tailed increments), as measured for BlazePose. ``x_0`` is drawn
-    from the stationary variance, so the process is stationary from frame 0. Draws nothing when
-    ``sigma`` is zero; the Gaussian part uses the same draws with or without jumps.
-    """
-    sigma = np.asarray(sigma, dtype=np.float64)
-    if not np.any(sigma > 0) or shape[0] == 0:
-        return np.zeros(shape)
-    z = rng.standard_normal(shape)
-    rho = ar1_rho(tau_s, fps)
-    var_innov = 1.0 - rho * rho
-    p = 1.0 - math.exp(-jump_rate_hz / fps) if jump_rate_hz > 0 and jump_fraction > 0 else 0.0
-    if p > 0:
-        small = math.sqrt((1.0 - jump_fraction) * var_innov / (1.0 - p))
-        big = math.sqrt(jump_fraction * var_innov / p)
-        u = rng.random(shape)
-        zj = rng.standard_normal(shape)
-        e = np.where(u < p, big * zj, small * z)
-    else:
-        e = math.sqrt(var_innov) * z
-    e[0] = z[0]
-    x = lfilter([1.0], [1.0, -rho], e, axis=0) if rho > 0 else e
-    return sigma * x
-
-
-def burst_mask(
-    rng: np.random.Generator, n_frames: int, n_channels: int, mean_on: float, mean_off: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Alternating on/off episodes per channel (a two-state renewal process), vectorised.
-
-    Episode lengths are geometric: "on" with mean ``mean_on`` frames (at least 1), "off" with
-    mean ``mean_off`` frames; the first state is drawn with the stationary on-probability.
-
-    Returns:
-        mask (T, C) bool and episode (T, C) int: a running index of the on-episode (unique over
-        all channels), -1 where off.
-    """
-    mask = np.zeros((n_frames, n_channels), dtype=bool)
-    episode = np.full((n_frames, n_channels), -1, dtype=np.int64)
-    if mean_on <= 0 or n_frames == 0:
-        return mask, episode
-    mean_on = max(1.0, float(mean_on))
-    mean_off = max(0.0, float(mean_off))
-    p_on = mean_on / (mean_on + mean_off)
-    cycles = math.ceil(1.5 * n_frames / (mean_on + mean_off)) + 8
-    next_id = 0
-    for c in range(n_channels):
-        while True:
-            on = rng.geometric(1.0 / mean_on, size=cycles)
-            off = rng.geometric(1.0 / (mean_off + 1.0), size=cycles) - 1
-            if rng.random() < p_on:  # start inside an episode
-                off[0] = 0
-            lengths = np.stack([off, on], axis=1).ravel()
-            if lengths.sum() >= n_frames:
-                break
-            cycles *= 2
-        ids = np.stack([np.full(cycles, -1), next_id + np.arange(cycles)], axis=1).ravel()
-        episode[:, c] = np.repeat(ids, lengths)[:n_frames]
-        next_id += cycles
-    mask = episode >= 0
-    return mask, episode
-
-
-def _adjacent_mix(noise: np.ndarray, corr: float) -> np.ndarray:
-    """Mix each joint's noise (axis 1) with its parent's: correlation ``corr``, same variance."""
-    if corr <= 0:
-        return noise
-    k = (1.0 - math.sqrt(1.0 - 4.0 * corr * corr)) / (2.0 * corr)
-    out = noise.copy()
-    out[:, 1:] = (noise[:, 1:] + k * noise[:, _PARENTS[1:]]) / math.sqrt(1.0 + k * k)
-    return out
-
-
-def _normal(rng: np.random.Generator, shape: tuple[int, ...], sigma: float) -> np.ndarray:
-    """``sigma`` times standard normal draws; zeros (and no draws) when ``sigma`` is 0."""
-    return sigma * rng.standard_normal(shape) if sigma > 0 else np.zeros(shape)
-
-
-def _random_unit(rng: np.random.Generator, shape: tuple[int, ...], dim: int) -> np.ndarray:
-    v = rng.standard_normal((*shape, dim))
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
-def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix of an axis-angle vector (Rodrigues)."""
-    theta = float(np.linalg.norm(rotvec))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = rotvec / theta
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * (kx @ kx)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -208,6 +112,8 @@ _STREAMS = (
     "bias2d", "drift2d", "white2d", "common2d_bias", "common2d_drift", "bones", "dir_bias",
     "dir_drift", "joint3d_drift", "joint3d_white", "frame", "scale_bias", "scale_drift",
     "outliers", "flips", "confidence", "confidence_outlier",
+    # appended (later components), so the streams above draw as before
+    "depth_stretch", "limb_depth_flips", "dropouts",
 )  # fmt: skip
 
 
@@ -270,18 +176,22 @@ def _outlier_bursts(
     return outlier, out2d, out3d
 
 
-def _keypoints_3d(
-    streams: Mapping[str, np.random.Generator],
-    p: NoiseParams,
-    joints: np.ndarray,
-    camera: Camera,
-    fps: float,
-    out3d: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The noisy 3D keypoints (camera frame, pelvis-relative, times the scale), the biased bone
-    lengths (n, 23, 1) and the per-frame scale (n,) (module docstring, "3D")."""
-    n = joints.shape[0]
-    axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
+#: The limbs whose depth sign a monocular network can get wrong (``limb_depth_flip_*``): the
+#: bones (child joints) of each arm and leg below the shoulder / hip.
+LIMB_BONES: tuple[tuple[str, ...], ...] = tuple(
+    tuple(f"{side}_{j}" for j in chain)
+    for chain in (("elbow", "wrist", "hand"), ("knee", "ankle", "foot"))
+    for side in ("left", "right")
+)
+
+
+def _biased_bones(
+    streams: Mapping[str, np.random.Generator], p: NoiseParams, joints: np.ndarray, camera: Camera
+) -> tuple[np.ndarray, np.ndarray]:
+    """The GT bone vectors in camera axes scaled by the per-sequence length ratios (n, 23, 3)
+    and their lengths (n, 23, 1); with ``depth_stretch_*``, each bone's camera-depth component
+    times its per-sequence factor, the length kept (the bone turns towards or away from the
+    image plane, most where it points along the optical axis)."""
     g = streams["bones"]
     ratio = np.asarray(p.bone_ratio_mean) * (1.0 + _normal(g, (_B,), p.bone_ratio_sigma))
     ratio = 0.5 * (ratio + ratio[_MIRROR[1:] - 1])  # left/right symmetric
@@ -289,6 +199,40 @@ def _keypoints_3d(
     bone_vec = world_to_camera_direction(joints[:, 1:] - joints[:, _PARENTS[1:]], camera)
     bone_vec = bone_vec * ratio[None, :, None]
     bone_len = np.linalg.norm(bone_vec, axis=-1, keepdims=True)
+    if p.depth_compression > 0 or p.depth_stretch_sigma > 0:
+        factor = (1.0 - p.depth_compression) * (
+            1.0 + _normal(streams["depth_stretch"], (_B,), p.depth_stretch_sigma)
+        )
+        stretched = bone_vec * np.where(np.arange(3) == 2, np.maximum(factor, 0.0)[:, None], 1.0)
+        norm = np.linalg.norm(stretched, axis=-1, keepdims=True)
+        bone_vec = np.where(norm > 1e-12, stretched * bone_len / np.maximum(norm, 1e-12), bone_vec)
+    return bone_vec, bone_len
+
+
+def limb_depth_flips(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> np.ndarray:
+    """(n, 4) True where a limb of :data:`LIMB_BONES` is mirrored in depth (episodes)."""
+    if p.limb_depth_flip_rate_hz <= 0:
+        return np.zeros((n, len(LIMB_BONES)), dtype=bool)
+    mean_on = max(1.0, p.limb_depth_flip_s * fps)
+    mean_off = max(0.0, fps / p.limb_depth_flip_rate_hz - mean_on)
+    return burst_mask(g, n, len(LIMB_BONES), mean_on, mean_off)[0]
+
+
+def _keypoints_3d(
+    streams: Mapping[str, np.random.Generator],
+    p: NoiseParams,
+    joints: np.ndarray,
+    camera: Camera,
+    fps: float,
+    out3d: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The noisy 3D keypoints ``kp3d`` (camera frame, pelvis-relative, times the scale), the
+    biased bone lengths ``bone_len`` (n, 23, 1), the per-frame ``scale`` (n,), the limbs'
+    ``depth_flip`` (n, 4) and ``metric``: ``kp3d`` without the scale and the outliers, the
+    pose the shared 2D error projects (module docstring, "3D")."""
+    n = joints.shape[0]
+    axis_scale = np.array([1.0, 1.0, p.depth_factor_3d])
+    bone_vec, bone_len = _biased_bones(streams, p, joints, camera)
     dir_mult = np.asarray(p.dir_multiplier)[None, :, None] * axis_scale
     dir_err = _normal(streams["dir_bias"], (1, _B, 3), p.dir_bias_rad) + ar1_process(
         streams["dir_drift"], (n, _B, 3), p.dir_drift_rad, p.dir_tau_s, fps,
@@ -297,13 +241,22 @@ def _keypoints_3d(
     unit = bone_vec / np.maximum(bone_len, 1e-12) + dir_mult * dir_err
     unit /= np.maximum(np.linalg.norm(unit, axis=-1, keepdims=True), 1e-12)
     bone_vec = np.where(bone_len > 1e-12, bone_len * unit, bone_vec)
+    depth_flip = limb_depth_flips(streams["limb_depth_flips"], p, n, fps)
+    for limb, bones in enumerate(LIMB_BONES):  # the limb mirrored about its root's depth
+        if not depth_flip[:, limb].any():
+            continue
+        idx = [skeleton.JOINT_NAMES.index(b) - 1 for b in bones]
+        bone_vec[:, idx, 2] = np.where(depth_flip[:, limb, None], -1.0, 1.0) * bone_vec[:, idx, 2]
     kp3d = np.zeros((n, _J, 3))
     for j in range(1, _J):  # parents precede children: one pass down the tree
         kp3d[:, j] = kp3d[:, _PARENTS[j]] + bone_vec[:, j - 1]
     jitter = ar1_process(
         streams["joint3d_drift"], (n, _J, 3), p.joint_drift_3d_m * axis_scale, p.joint_tau_3d_s, fps
     )
-    jitter = jitter + _normal(streams["joint3d_white"], (n, _J, 3), p.joint_white_3d_m) + out3d
+    jitter = jitter + _normal(streams["joint3d_white"], (n, _J, 3), p.joint_white_3d_m)
+    own = out3d.copy()
+    own[:, 0] = 0.0
+    jitter = jitter + out3d
     jitter[:, 0] = 0.0  # the output is pelvis-relative
     kp3d += jitter
     # Out-of-plane tilts (about camera x and y) are ambiguous, the in-plane roll is fixed by
@@ -313,11 +266,41 @@ def _keypoints_3d(
         / np.array([1.0, 1.0, max(1.0, p.depth_factor_3d)])
     )
     kp3d = kp3d @ frame_rot.T
+    metric = kp3d - own @ frame_rot.T
     scale = (1.0 + _normal(streams["scale_bias"], (), p.scale_bias_sigma)) * (
         1.0 + ar1_process(streams["scale_drift"], (n,), p.scale_sigma, p.scale_tau_s, fps)
     )
     kp3d *= scale[:, None, None]
-    return kp3d, bone_len, scale
+    return {
+        "kp3d": kp3d, "bone_len": bone_len, "scale": scale, "metric": metric,
+        "depth_flip": depth_flip,
+    }  # fmt: skip
+
+
+def _keypoints_2d(
+    p: NoiseParams,
+    camera: Camera,
+    cam_joints: np.ndarray,
+    clean2d: np.ndarray,
+    metric: np.ndarray,
+    own2d_px: np.ndarray,
+    h_px: float,
+    h_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The 2D keypoints: the exact projection plus ``shared_2d`` times the projected 3D error
+    (the noisy 3D ``metric`` placed at the true root) plus the 2D model's own error
+    ``own2d_px``; and the (n, 24) error the confidence tracks, in units of ``h``: the 2D
+    error, plus ``confidence_error_3d_weight`` times the 3D error in person heights."""
+    if p.shared_2d > 0:
+        shared = project_camera(metric + cam_joints[:, :1], camera) - clean2d
+        kp2d = clean2d + p.shared_2d * shared + own2d_px
+    else:
+        kp2d = clean2d + own2d_px
+    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    if p.confidence_error_3d_weight > 0:
+        err3d = np.linalg.norm(metric - (cam_joints - cam_joints[:, :1]), axis=-1)
+        err_h = err_h + p.confidence_error_3d_weight * err3d / max(h_m, 1e-6)
+    return kp2d, err_h
 
 
 def _confidence(
@@ -353,6 +336,24 @@ def _flip_frames(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> 
             )
         flip = burst_mask(g, n, 1, mean_on, mean_off)[0][:, 0]
     return flip
+
+
+def _dropouts(g: np.random.Generator, p: NoiseParams, n: int, fps: float) -> np.ndarray:
+    """(n, 24) True in a keypoint's dropout bursts (confidence 0: the detector lost it)."""
+    if p.dropout_rate <= 0:
+        return np.zeros((n, _J), dtype=bool)
+    mean_on = max(1.0, p.dropout_burst_s * fps)
+    return burst_mask(g, n, _J, mean_on, mean_on * (1.0 - p.dropout_rate) / p.dropout_rate)[0]
+
+
+def _swap_labels(flip: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
+    """Copies of the per-keypoint ``arrays`` (n, 24, ...) with the left/right labels of the
+    ``flip`` frames swapped (``skeleton.MIRROR``)."""
+    out = [a.copy() for a in arrays]
+    if flip.any():
+        for a in out:
+            a[flip] = a[flip][:, _MIRROR]
+    return out
 
 
 def _checked_joints(gt: Mapping[str, np.ndarray], fps: float) -> np.ndarray:
@@ -415,21 +416,18 @@ def simulate_keypoints(
 
     err2d_h = _error_2d(streams, params, n, fps)
     outlier, out2d, out3d = _outlier_bursts(streams["outliers"], params, n, fps, h_m)
-    kp2d = clean2d + h_px * (err2d_h + out2d)
-    kp3d, bone_len, scale = _keypoints_3d(streams, params, joints, camera, fps, out3d)
-    err_h = np.linalg.norm(kp2d - clean2d, axis=-1) / h_px
+    d3 = _keypoints_3d(streams, params, joints, camera, fps, out3d)
+    kp3d = d3["kp3d"]
+    kp2d, err_h = _keypoints_2d(
+        params, camera, cam_joints, clean2d, d3["metric"], h_px * (err2d_h + out2d), h_px, h_m
+    )
     conf = _confidence(streams, params, err_h, outlier)
+    dropout = _dropouts(streams["dropouts"], params, n, fps)
 
     # Whole-body left/right label flips.
     flip = _flip_frames(streams["flips"], params, n, fps)
-    front = in_front.copy()
-    if flip.any():
-        kp2d[flip] = kp2d[flip][:, _MIRROR]
-        kp3d[flip] = kp3d[flip][:, _MIRROR]
-        conf[flip] = conf[flip][:, _MIRROR]
-        outlier = outlier.copy()
-        outlier[flip] = outlier[flip][:, _MIRROR]
-        front[flip] = front[flip][:, _MIRROR]
+    kp2d, kp3d, conf, outlier, front = _swap_labels(flip, kp2d, kp3d, conf, outlier, in_front)
+    conf = np.where(dropout, 0.0, conf)  # dropouts: output-label order, after the flips
 
     # Keypoints outside the image, or joints behind the camera, have confidence 0.
     visible = in_image(kp2d, camera) & front & np.isfinite(kp2d).all(axis=-1)
@@ -441,9 +439,11 @@ def simulate_keypoints(
         "clean3d": cam_joints - cam_joints[:, :1],
         "outlier": outlier,
         "flip": flip,
-        "scale": scale,
         "visible": visible,
-        "bone_lengths": np.median(bone_len[..., 0], axis=0),
+        "dropout": dropout,
+        "limb_depth_flip": d3["depth_flip"],
+        "scale": d3["scale"],
+        "bone_lengths": np.median(d3["bone_len"][..., 0], axis=0),
         "person_height_px": np.float64(h_px),
         "person_height_m": np.float64(h_m),
     }
@@ -516,6 +516,8 @@ def _artifact_datasets(
         "flips/repaired": (det["flips_repaired"], "bool: left/right labels swapped back"),
         "noise/visible": (det["visible"], "bool"),
         "noise/scale": (det["scale"], "1"),
+        "noise/dropout": (det["dropout"], "bool"),
+        "noise/limb_depth_flip": (det["limb_depth_flip"], "bool (left/right arm, left/right leg)"),
         "noise/bone_lengths": (det["bone_lengths"], "m"),
         "noise/person_height_px": (det["person_height_px"], "px"),
         "noise/person_height_m": (det["person_height_m"], "m"),
