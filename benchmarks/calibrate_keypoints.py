@@ -5,9 +5,9 @@ kinfit) on the sequences of the bundled sample sheet (all splits) for each prese
 prints, per preset, the calibration table: the targets beside the reproduced figures, per
 sequence and frame-weighted over the sequences (and the seeds).
 
-* the keypoints are the stage's ``keypoints.h5``; their whole-body left/right flips are then
-  found and repaired (``physmotion.keypoints.flips``, as the video path does) on the detections
-  in our physmotion24 layout, camera-frame 3D, before the ik stage;
+* the keypoints are the stage's ``keypoints.h5``, whose whole-body left/right flips the stage
+  finds and repairs (``keypoints.repair_flips``, ``physmotion.keypoints.flips`` as the video
+  path does; ``flips/repaired``) before the ik stage;
 * ``hmr`` is fitted with the ``kinfit:`` section of config.yaml; ``blazepose`` with
   config/video.yaml's kinfit settings on top (the BlazePose targets are its real video views).
 
@@ -34,7 +34,6 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import h5py  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import torch  # noqa: E402
@@ -48,9 +47,7 @@ from physmotion.fitting.kinfit import make_kinfit_artifact  # noqa: E402
 from physmotion.fitting.smoothing import make_smooth_artifact  # noqa: E402
 from physmotion.io.artifacts import Artifact  # noqa: E402
 from physmotion.io.sheet import read_sheet  # noqa: E402
-from physmotion.keypoints.flips import detect_flips, repair_flips  # noqa: E402
-from physmotion.keypoints.layouts import get_layout  # noqa: E402
-from physmotion.keypoints.simulated import make_keypoints_artifact  # noqa: E402
+from physmotion.keypoints.simulated_stage import make_keypoints_artifact  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 _EVAL3D = [j for j in skeleton.EVAL_JOINTS if j != 0]
@@ -93,26 +90,14 @@ def kinfit_config(config: dict, preset: str) -> dict:
     return cfg
 
 
-def repair_keypoints(path: Path) -> dict[str, float]:
-    """Find and undo whole-body flips in ``keypoints.h5`` in place; flip diagnostics."""
-    layout = get_layout(skeleton.SKELETON_NAME)
-    with h5py.File(path, "r+") as f:
-        k2 = f["keypoints2d"][()].astype(np.float64)
-        k3 = f["keypoints3d"][()].astype(np.float64)
-        conf = f["confidence"][()].astype(np.float64)
-        truth = f["noise/flip"][()].astype(bool)
-        seen = conf > 0
-        image = np.where(seen[..., None], k2, np.nan)
-        world = np.where(seen[..., None], k3, np.nan)
-        flipped = detect_flips(image, world, layout)
-        if flipped.any():
-            k2, k3, conf = repair_flips(k2, k3, conf, flipped, layout)
-            for name, arr in (("keypoints2d", k2), ("keypoints3d", k3), ("confidence", conf)):
-                f[name][...] = arr
+def flip_figures(path: Path) -> dict[str, float]:
+    """The stage's flip repair (``flips/repaired``) against the simulated flips (``noise/flip``)."""
+    art = Artifact(path)
+    truth, repaired = art.read("noise/flip").astype(bool), art.read("flips/repaired").astype(bool)
     return {
         "flip_pct": 100.0 * truth.mean(),
-        "detected_pct": 100.0 * flipped.mean(),
-        "residual_flip_pct": 100.0 * (truth != flipped).mean(),
+        "detected_pct": 100.0 * repaired.mean(),
+        "residual_flip_pct": 100.0 * (truth != repaired).mean(),
     }
 
 
@@ -167,7 +152,7 @@ def run_one(
         kp_cfg["noise"] = yaml.safe_load(args.noise)
     make_keypoints_artifact(gt, kp, kp_cfg, metadata=meta)
     row = {"preset": preset, "seed": seed, "sequence": meta["sequence"]}
-    row |= repair_keypoints(kp)
+    row |= flip_figures(kp)
     row |= detection_figures(kp)
     make_ik_artifact(kp, ik, config["ik"], metadata=meta)
     make_smooth_artifact(ik, sm, config["smooth"], metadata=meta)

@@ -184,7 +184,7 @@ def _call_stage(stage: str, kw: dict[str, Any]) -> None:
 
         write_ingest_chunk(**kw)
     elif stage == "keypoints":
-        from physmotion.keypoints.simulated import make_keypoints_artifact
+        from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 
         make_keypoints_artifact(**kw)
     elif stage == "ik":

@@ -26,7 +26,7 @@ from physmotion.datasets.ingest import sequence_frame_count, write_ingest_chunk
 from physmotion.evaluation.estimation import evaluate_chunk
 from physmotion.fitting.smoothing import make_smooth_artifact
 from physmotion.io.sheet import read_sheet
-from physmotion.keypoints.simulated import make_keypoints_artifact
+from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 from physmotion.workflow.config import dataset_skeleton_options
 
 REPO = Path(__file__).resolve().parents[1]

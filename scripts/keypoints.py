@@ -60,7 +60,7 @@ def main(snakemake, log):
             log=log,
         )
         return
-    from physmotion.keypoints.simulated import make_keypoints_artifact
+    from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 
     make_keypoints_artifact(
         snakemake.input[0],  # ingest.h5

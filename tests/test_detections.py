@@ -28,13 +28,9 @@ from physmotion.keypoints.noise import (
     blazepose_params,
     noise_params,
 )
-from physmotion.keypoints.simulated import (
-    ar1_process,
-    ar1_rho,
-    make_keypoints_artifact,
-    sequence_rng,
-    simulate_keypoints,
-)
+from physmotion.keypoints.random_processes import ar1_process, ar1_rho, sequence_rng
+from physmotion.keypoints.simulated import simulate_keypoints
+from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 
 FPS = 50.0
 REPO = Path(__file__).resolve().parents[1]

@@ -113,7 +113,7 @@ def test_the_simulated_backend_repairs_its_flips(tmp_path):
     from physmotion.datasets.ingest import write_ingest_chunk
     from physmotion.io.artifacts import Artifact
     from physmotion.keypoints.noise import NoiseParams
-    from physmotion.keypoints.simulated import make_keypoints_artifact
+    from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 
     cfg = default_config()
     meta = {"dataset": "cmu", "subject": "s16", "sequence": "16_15", "chunk": "c00",

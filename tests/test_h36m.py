@@ -25,7 +25,7 @@ from physmotion.datasets.h36m import (
 from physmotion.datasets.ingest import ingest_sequence, write_ingest_chunk
 from physmotion.errors import InputError
 from physmotion.io.artifacts import Artifact
-from physmotion.keypoints.simulated import make_keypoints_artifact
+from physmotion.keypoints.simulated_stage import make_keypoints_artifact
 from physmotion.workflow.dag import build_chunk_table
 
 REPO = Path(__file__).resolve().parents[1]

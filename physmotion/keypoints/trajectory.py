@@ -24,7 +24,7 @@ from physmotion.cameras.camera import (
     world_to_camera,
 )
 from physmotion.io.artifacts import Artifact, artifact_fps, sequence_attrs, write_artifact
-from physmotion.keypoints.simulated import KeypointsConfig
+from physmotion.keypoints.simulated_stage import KeypointsConfig
 
 
 def make_trajectory_keypoints_artifact(
