@@ -76,8 +76,11 @@ def _one(args: tuple[str, dict, str, bool]) -> dict:
     )
     seconds = time.perf_counter() - t0
     gt = Artifact(d / "ingest.h5").read("joints")
-    smooth = estimation_metrics(Artifact(d / "smooth.h5").read("joints"), gt)
+    smooth_joints = Artifact(d / "smooth.h5").read("joints")
+    smooth = estimation_metrics(smooth_joints, gt)
     fit = estimation_metrics(res.motion["joints"], gt)
+    kp = Artifact(d / "keypoints.h5")
+    R, t = kp.read("camera/R"), kp.read("camera/t")
     return {
         "chunk": str(d.relative_to(d.parents[3])),
         "split": Artifact(d / "ingest.h5").attrs.get("split"),
@@ -91,7 +94,17 @@ def _one(args: tuple[str, dict, str, bool]) -> dict:
         "scale": res.scale,
         "bone_mean": float(res.motion["bone_lengths"].mean()),
         "gt_bone_mean": float(Artifact(d / "ingest.h5").read("bone_lengths").mean()),
+        "depth_smooth": depth_ratio(smooth_joints, gt, R, t),
+        "depth_kinfit": depth_ratio(res.motion["joints"], gt, R, t),
+        "size_init": float(res.info["size_ratio_init"]),
     }
+
+
+def depth_ratio(joints: np.ndarray, gt: np.ndarray, R: np.ndarray, t: np.ndarray) -> float:
+    """Mean camera-frame depth of the root over the ground truth's (1: right distance)."""
+    z = joints[:, 0] @ R[2] + t[2]
+    z_gt = gt[:, 0] @ R[2] + t[2]
+    return float(np.mean(z / z_gt))
 
 
 def main() -> None:
@@ -135,8 +148,8 @@ def main() -> None:
         print(
             f"{r['chunk']:24s} {r['frames']:6d} {cells}  {r['seconds']:5.1f}s "
             f"{r['iterations']}/{r['evaluations']} bone {r['bone_mean']:.4f} "
-            f"(gt {r['gt_bone_mean']:.4f}) s {r['scale']:.3f}"
-            + (f"  WORSE: {','.join(worse)}" if worse else "")
+            f"(gt {r['gt_bone_mean']:.4f}) s {r['scale']:.3f} depth {r['depth_smooth']:.3f}"
+            f" -> {r['depth_kinfit']:.3f}" + (f"  WORSE: {','.join(worse)}" if worse else "")
         )
     for split in sorted({r["split"] for r in rows}):
         sel = [r for r in rows if r["split"] == split]
