@@ -96,6 +96,8 @@ kinfit:                       # kinematic fit (docs/kinfit.md): spline offsets, 
   ground_gate_speed: 0.3      # loaded*: a foot is loaded where its 2D ankle/ball move slower than this (person-heights/s) ...
   ground_gate_span_s: 0.06    #   ... measured over +-this
   ground_gate_lower_m: 0.05   #   ... and it is within this of the base motion's lower foot (0: off)
+  depth_init: input           # the start's depth: the input's, moved for the detected body (input) | scaled about the camera so the feet meet the ground prior (ground) | a fit from each, the lower loss kept (best); docs/kinfit.md "Robustness to harder detections"
+  depth_init_max_change: 0.25 #   ground: the factor searched in [1 / 1.25, 1.25]
   gmm_approximation: exact
   progress: true              # tqdm bar with the loss on stderr
   log_every: 50

@@ -181,3 +181,27 @@ def test_ground_contact_loss_loaded_counts_only_loaded_feet():
     assert ground_prior.ground_contact_loss(two, sigma, "loaded", mask).item() == pytest.approx(
         rho / 2
     )
+
+
+@pytest.mark.parametrize("true_factor", [0.88, 1.0, 1.13])
+def test_ground_depth_factor_recovers_a_body_scaled_about_the_camera(true_factor):
+    # Feet flat on the floor (toe and heel pairs at z = 0) 4-5 m in front of a camera 1.5 m up;
+    # the whole scene scaled about the camera centre by 1 / true_factor (same image) lifts or
+    # sinks them; the factor that puts them back is true_factor.
+    rng = np.random.default_rng(0)
+    t = 30
+    feet = np.zeros((t, 8, 3))
+    feet[..., 0] = rng.uniform(-0.5, 0.5, (t, 1)) + rng.uniform(-0.1, 0.1, (t, 8))
+    feet[..., 1] = rng.uniform(4.0, 5.0, (t, 1)) + rng.uniform(-0.1, 0.1, (t, 8))
+    c = torch.tensor([0.0, 0.0, 1.5], dtype=torch.float64)
+    pts = torch.tensor(feet, dtype=torch.float64)
+    moved = c + (pts - c) / true_factor
+    loaded = torch.ones((t, 2), dtype=torch.bool)
+    lam, best, at_one = ground_prior.ground_depth_factor(moved, c, 0.05, "loaded_flat", loaded)
+    assert lam == pytest.approx(true_factor, rel=2e-3)  # the grid's step is 0.11 %
+    assert best <= at_one
+    back = c + lam * (moved - c)
+    assert back[..., 2].abs().max().item() < 0.01
+    # no loaded foot: nothing to say, the start stays
+    none = torch.zeros((t, 2), dtype=torch.bool)
+    assert ground_prior.ground_depth_factor(moved, c, 0.05, "loaded_flat", none)[0] == 1.0

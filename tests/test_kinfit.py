@@ -4,6 +4,8 @@ divergence), the stage artifact, and bad detections (all low-confidence, partly 
 
 from __future__ import annotations
 
+import logging
+
 import h5py
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ import yaml
 from conftest import REPO
 
 from physmotion.body import skeleton
+from physmotion.body.contacts import contact_points
 from physmotion.body.kinematics import forward_kinematics, forward_kinematics_np, rest_offsets
 from physmotion.body.rotations import quat_exp, quat_mul
 from physmotion.body.shape import ShapeSpace
@@ -38,6 +41,7 @@ R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 CAM_CENTRE = np.array([0.0, -4.5, 1.0])
 T_VEC = -R @ CAM_CENTRE
 
+_LOG_QUIET = logging.getLogger("test_kinfit")
 PRIORS_OFF = {"w_beta": 0.0, "w_gmm": 0.0, "w_pacc": 0.0, "w_thetaacc": 0.0, "w_ground": 0.0}
 
 
@@ -531,3 +535,59 @@ def test_the_ground_gate_marks_still_feet_loaded():
         det_still, joints, fps, {**cfg, "ground_gate_lower_m": 0.05}, 0.3
     )
     assert lower.numpy()[:, 0].all() and not lower.numpy()[:, 1].any()
+
+
+def _standing_on_the_floor(ss: ShapeSpace, n: int = 30):
+    """A body with flat feet on the floor in every frame (rest pose, moving root), its joints,
+    and noise-free detections whose 3D is 10 % short."""
+    moving = _base_motion(n)
+    identity = torch.zeros(n, 23, 4, dtype=F64)
+    identity[..., 0] = 1.0
+    flat_xy = torch.zeros(n, 4, dtype=F64)
+    flat_xy[:, 0] = 1.0
+    bones = ss.bone_lengths(torch.tensor([0.03, 0.1], dtype=F64))
+    q = root_rotation(moving.yaw, flat_xy)
+    joints, glob = forward_kinematics(moving.root_pos, q, identity, rest_offsets(bones))
+    lift = contact_points(joints, glob, bones)[..., 2].amin(dim=1)  # (T,): feet on the floor
+    root = moving.root_pos - torch.stack([0.0 * lift, 0.0 * lift, lift], 1)
+    gt = inputs.InitialMotion(root, moving.yaw, flat_xy, identity, bones)
+    gt_joints, _ = forward_kinematics(root, q, identity, rest_offsets(bones))
+    det = _detections(gt_joints)
+    det = inputs.Detections(
+        det.keypoints2d, 0.9 * det.keypoints3d, det.confidence, det.K, det.R, det.t
+    )
+    return gt, gt_joints, det
+
+
+def test_depth_init_best_keeps_the_start_whose_fit_ends_lower():
+    ss = _shape_space()
+    gt, _, det = _standing_on_the_floor(ss)
+    base = {"base": "smooth", "ground_points": "foot_flat", "progress": False, "iterations": 5}
+    final = {}
+    for depth_init in ("input", "ground", "best"):
+        res = kf.fit_kinematics(gt, det, ss, None, FPS, {**base, "depth_init": depth_init})
+        final[depth_init] = res.optim.history["total"][res.optim.best_iteration]
+    assert final["best"] == min(final["input"], final["ground"])
+    assert final["ground"] < final["input"]  # the floor agrees with the true size here
+
+
+def test_depth_init_ground_undoes_a_short_detected_body():
+    """A standing body with flat feet on the floor; its 3D detections are 10 % short (as a
+    detector's can be), so the start, moved about the camera for the detected body, is 10 %
+    small and near with the feet in the air. ``depth_init: ground`` scales it back (same 2D)
+    until the feet meet the floor: the start's joints are the ground truth's again."""
+    ss = _shape_space()
+    gt, gt_joints, det = _standing_on_the_floor(ss)
+    cfg = kinematic_settings.resolve_config(
+        {"base": "smooth", "ground_points": "foot_flat", "progress": False}
+    )
+    starts = {}
+    for depth_init in ("input", "ground"):
+        setup = starting_point.prepare_fit(
+            gt, det, ss, None, FPS, {**cfg, "depth_init": depth_init}, _LOG_QUIET, "t"
+        )
+        with torch.no_grad():
+            starts[depth_init] = setup.model().joints
+    err = {k: (v - gt_joints).norm(dim=-1).mean().item() for k, v in starts.items()}
+    assert err["input"] > 0.3  # 10 % of 4.5 m
+    assert err["ground"] < 0.01, err

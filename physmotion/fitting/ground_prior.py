@@ -10,6 +10,7 @@ the fit, so the loss stays a fixed function of the motion).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -167,3 +168,44 @@ def loaded_feet(
         z = np.stack([j[:, list(f), 2].min(1) for f in feet], 1)
         loaded &= z <= z.min(1, keepdims=True) + lower
     return torch.as_tensor(loaded)
+
+
+# ---------------------------------------------------------------------------------------------
+# The depth the ground says: a start for the fit (``kinfit.depth_init: ground``)
+# ---------------------------------------------------------------------------------------------
+
+DEPTH_INIT_MAX_CHANGE = 0.25
+"""``kinfit.depth_init_max_change``: the ground-consistent start scales the body about the
+camera by a factor in ``[1 / (1 + this), 1 + this]``."""
+
+
+def ground_depth_factor(
+    points: Tensor,
+    camera_center: Tensor,
+    sigma_m: float,
+    mode: str,
+    loaded: Tensor | None,
+    max_change: float = DEPTH_INIT_MAX_CHANGE,
+    steps: int = 401,
+) -> tuple[float, float, float]:
+    """The factor ``lam`` by which scaling the whole body about the camera centre puts its
+    feet best on the floor: the minimiser of ``ground_contact_loss(c + lam (points - c))`` over
+    a log-spaced grid of ``steps`` values in ``[1 / (1 + max_change), 1 + max_change]``.
+
+    Scaling about the camera centre ``c`` (root and bone lengths alike) changes no 2D
+    projection, so this is the one-parameter family of bodies the image cannot tell apart;
+    a grid, not a gradient, because the robust ``rho`` is flat where a start's feet are far
+    off the floor. ``points``: (T, P, 3) world contact points; ``camera_center``: (3,).
+    Returns ``(lam, loss at lam, loss at 1)``; ``lam = 1`` where no grid value beats 1
+    (e.g. no loaded foot).
+    """
+    c = camera_center.to(points.dtype)
+    lim = math.log1p(float(max_change))
+    lams = torch.exp(torch.linspace(-lim, lim, int(steps), dtype=points.dtype))
+    lams = torch.cat([torch.ones(1, dtype=points.dtype), lams])
+    with torch.no_grad():
+        losses = torch.stack(
+            [ground_contact_loss(c + lam * (points - c), sigma_m, mode, loaded) for lam in lams]
+        )
+    best = int(torch.argmin(losses))  # ties keep 1 (index 0)
+    return float(lams[best]), float(losses[best]), float(losses[0])

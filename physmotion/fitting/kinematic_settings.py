@@ -13,6 +13,7 @@ from typing import Any
 
 from physmotion.errors import InputError, check_values
 from physmotion.fitting.ground_prior import (
+    DEPTH_INIT_MAX_CHANGE,
     GATE_LOWER_M,
     GATE_SPAN_S,
     GATE_SPEED,
@@ -66,6 +67,8 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "ground_gate_speed": GATE_SPEED,
     "ground_gate_span_s": GATE_SPAN_S,
     "ground_gate_lower_m": GATE_LOWER_M,
+    "depth_init": "input",
+    "depth_init_max_change": DEPTH_INIT_MAX_CHANGE,
     "weights": {k: DEFAULT_WEIGHTS[k] for k in KINFIT_WEIGHT_KEYS if k in DEFAULT_WEIGHTS}
     | TUNED_WEIGHTS
     | {"w_world3d": WORLD_3D_WEIGHT},
@@ -122,6 +125,8 @@ def resolve_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
         "ground_gate_speed": lambda v: float(v) > 0,
         "ground_gate_span_s": lambda v: float(v) > 0,
         "ground_gate_lower_m": lambda v: float(v) >= 0,
+        "depth_init": lambda v: v in ("input", "ground", "best"),
+        "depth_init_max_change": lambda v: float(v) > 0,
         "gmm_approximation": lambda v: v in ("exact", "max"),
         "tolerance_grad": lambda v: float(v) >= 0,
         "tolerance_change": lambda v: float(v) >= 0,

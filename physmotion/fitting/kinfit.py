@@ -38,7 +38,7 @@ from physmotion.fitting.lbfgs import OptimResult, loss_datasets, run_lbfgs
 from physmotion.fitting.losses import TERM_UNITS
 from physmotion.fitting.motion_model import FITTED_FLOAT64, fitted_motion_datasets, motion_arrays
 from physmotion.fitting.pose_prior import PosePrior
-from physmotion.fitting.starting_point import PRIOR_CENTER, prepare_fit, prior_center
+from physmotion.fitting.starting_point import PRIOR_CENTER, FitSetup, prepare_fit, prior_center
 from physmotion.io.artifacts import camera_datasets, sequence_attrs, write_artifact
 
 __all__ = ["DEFAULT_CONFIG", "KinfitResult", "fit_kinematics", "make_kinfit_artifact"]
@@ -85,22 +85,23 @@ def fit_kinematics(
     log = log or _LOG
     cfg = resolve_config(config)
     check_fit_inputs(init, det, float(cfg["min_confidence"]), desc, min_frames=2)
-    setup = prepare_fit(init, det, shape_space, pose_prior, fps, cfg, log, desc)
+    starts = ["input", "ground"] if cfg["depth_init"] == "best" else [str(cfg["depth_init"])]
+    fits = []
+    for start in starts:
+        setup = prepare_fit(
+            init, det, shape_space, pose_prior, fps, {**cfg, "depth_init": start}, log, desc
+        )
+        fits.append((setup, _run(setup, cfg, desc, log)))
+    # depth_init best: the start whose fit ends at the lower loss
+    setup, result = min(fits, key=lambda f: f[1].history["total"][f[1].best_iteration])
+    if len(fits) > 1:
+        log.info(
+            "%s: depth_init best: final losses %s; kept the %s start",
+            desc,
+            ", ".join(f"{f[1].history['total'][f[1].best_iteration]:.6g}" for f in fits),
+            starts[fits.index((setup, result))],
+        )
     model, loss = setup.model, setup.loss
-    result = run_lbfgs(
-        model,
-        lambda: loss(model),
-        int(cfg["iterations"]),
-        term_names=TERMS,
-        history_size=int(cfg["history_size"]),
-        lr=float(cfg["lr"]),
-        tolerance_grad=float(cfg["tolerance_grad"]),
-        tolerance_change=float(cfg["tolerance_change"]),
-        progress=bool(cfg["progress"]),
-        desc=desc,
-        log=log,
-        log_every=int(cfg["log_every"]),
-    )
     with torch.no_grad():
         m = model()
     motion = motion_arrays(m)
@@ -126,6 +127,24 @@ def fit_kinematics(
         optim=result,
         info=setup.info,
         beta_prior_center=prior_center(loss),
+    )
+
+
+def _run(setup: FitSetup, cfg: Mapping[str, Any], desc: str, log: logging.Logger) -> OptimResult:
+    model, loss = setup.model, setup.loss
+    return run_lbfgs(
+        model,
+        lambda: loss(model),
+        int(cfg["iterations"]),
+        term_names=TERMS,
+        history_size=int(cfg["history_size"]),
+        lr=float(cfg["lr"]),
+        tolerance_grad=float(cfg["tolerance_grad"]),
+        tolerance_change=float(cfg["tolerance_change"]),
+        progress=bool(cfg["progress"]),
+        desc=desc,
+        log=log,
+        log_every=int(cfg["log_every"]),
     )
 
 

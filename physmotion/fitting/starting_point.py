@@ -33,10 +33,12 @@ import numpy as np
 import torch
 
 from physmotion.body import skeleton
+from physmotion.body.contacts import contact_points
 from physmotion.body.kinematics import forward_kinematics, rest_offsets
 from physmotion.body.rotations import Tensor, quat_normalize
 from physmotion.body.shape import ShapeSpace
 from physmotion.errors import InputError
+from physmotion.fitting.ground_prior import ground_depth_factor, loaded_feet
 from physmotion.fitting.inputs import DTYPE, Detections, InitialMotion, count_keypoints
 from physmotion.fitting.kinematic_loss import KinematicLoss, kinematic_loss
 from physmotion.fitting.kinematic_settings import resolve_config
@@ -215,6 +217,16 @@ def prepare_fit(
     bones0 = shape_space.bone_lengths(beta0)
     base, ratio = moved_base(init, bones0, det, knot_every, str(cfg["base"]))
     scale0, j0 = initial_scale(base, bones0, det, min_conf, log, desc)
+    depth = 1.0
+    if cfg["depth_init"] == "ground" and float(cfg["weights"]["w_ground"]) > 0:
+        depth = ground_depth_start(base, bones0, det, fps, cfg, log, desc)
+    if depth != 1.0:  # the body scaled about the camera: same 2D, feet on the floor
+        root = rescale_about_camera(base.root_pos, depth, det.R, det.t)
+        base = InitialMotion(root, base.yaw, base.xy_quat, base.local_quat, base.bone_lengths)
+        beta0 = beta0.clone()
+        beta0[0] += math.log(depth)
+        bones0 = shape_space.bone_lengths(beta0)
+        scale0, j0 = initial_scale(base, bones0, det, min_conf, log, desc)
     model = KinematicModel(base, shape_space, beta0, scale0, knot_every)
     center = beta0.clone() if cfg["beta_prior_center"] == "detections" else None
     loss = kinematic_loss(det, cfg, fps, shape_space, pose_prior, center, j0, log, desc)
@@ -234,12 +246,58 @@ def prepare_fit(
     )
     info = {
         "size_ratio_init": ratio,
+        "depth_factor_init": depth,
         "beta_init": beta0.numpy().tolist(),
         "scale_init": scale0,
         "counted_keypoints_2d": n2d,
         "counted_keypoints_3d": n3d,
     }
     return FitSetup(model, loss, base, info)
+
+
+def ground_depth_start(
+    base: InitialMotion,
+    bones0: Tensor,
+    det: Detections,
+    fps: float,
+    cfg: Mapping[str, Any],
+    log: logging.Logger,
+    desc: str,
+) -> float:
+    """``kinfit.depth_init: ground``: the factor by which to scale the start (root about the
+    camera, body size alike; no 2D projection changes) so that its feet best meet the ground
+    prior (``ground_prior.ground_depth_factor``, the prior's own points, scale and gate).
+
+    Why: the start's depth is the IK's, times the detected-to-IK size ratio; a detector whose
+    3D bones are short (BlazePose: arms 13-18 %) puts the start 10-12 % too near, with the feet
+    so far above the floor that the saturating ground prior barely pulls them down
+    (docs/kinfit.md "A start the ground agrees with")."""
+    mode = str(cfg["ground_points"])
+    with torch.no_grad():
+        q0 = root_rotation(base.yaw, base.xy_quat)
+        j0, glob = forward_kinematics(base.root_pos, q0, base.local_quat, rest_offsets(bones0))
+        points = contact_points(j0, glob, bones0)
+    mask = None
+    if mode.startswith("loaded"):
+        mask = loaded_feet(det, j0, fps, cfg, float(cfg["min_confidence"]))
+    center = -(det.R.T @ det.t)
+    lam, best, at_one = ground_depth_factor(
+        points,
+        center,
+        float(cfg["ground_sigma_m"]),
+        mode,
+        mask,
+        float(cfg["depth_init_max_change"]),
+    )
+    log.info(
+        "%s: ground-consistent start: body and root scaled about the camera by %.4f "
+        "(ground loss %.3g -> %.3g)",
+        desc,
+        lam,
+        at_one,
+        best,
+    )
+    return lam
 
 
 def prior_center(loss: KinematicLoss) -> np.ndarray:

@@ -216,6 +216,8 @@ properties:
       ground_gate_speed: {type: number, exclusiveMinimum: 0, description: "ground_points loaded*: a foot is loaded where its ankle and ball-of-foot 2D keypoints move slower than this (person-heights per second)"}
       ground_gate_span_s: {type: number, exclusiveMinimum: 0, description: "ground_points loaded*: the speed is measured over +- this (s)"}
       ground_gate_lower_m: {type: number, minimum: 0, description: "ground_points loaded*: and only a foot within this of the base motion's lower foot (m; 0: off)"}
+      depth_init: {type: string, enum: [input, ground, best], description: "the start's depth: the input motion's moved for the detected body (input), or that start scaled about the camera (body size alike, same 2D) so its feet best meet the ground prior (ground; needs w_ground > 0), or a fit from each, keeping the lower final loss (best; twice the time)"}
+      depth_init_max_change: {type: number, exclusiveMinimum: 0, description: "depth_init ground: the factor is searched in [1 / (1 + this), 1 + this]"}
       weights:
         type: object
         additionalProperties: false
