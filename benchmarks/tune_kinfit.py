@@ -11,7 +11,7 @@ ever chosen on it, the benchmark run reports it once.
 
     snakemake --cores 2 --configfile config/benchmark_tune.yaml        # the inputs (minutes)
     python benchmarks/tune_kinfit.py [--settings benchmarks/kinfit_settings.yaml] [--only NAME,...]
-        [--results results/benchmark_tune] [--split train] [--jobs 2] [--iterations N]
+        [--results results/benchmark] [--split train] [--jobs 2] [--iterations N]
         [--per-chunk NAME] [--json rows.json]
 """
 
@@ -117,7 +117,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--settings", default=str(REPO / "benchmarks" / "kinfit_settings.yaml"))
     ap.add_argument("--only", default="", help="comma-separated setting names")
-    ap.add_argument("--results", default=str(REPO / "results" / "benchmark_tune"))
+    ap.add_argument("--results", default=str(REPO / "results" / "benchmark"))
     ap.add_argument("--split", default="train", choices=["train", "val"])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=None, help="override (quick checks)")
@@ -136,14 +136,13 @@ def main() -> None:
             cfg["iterations"] = a.iterations
         jobs += [(name, d, cfg) for d in dirs]
     with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(a.jobs) as pool:
-        results = list(
-            pool.map(
-                run_chunk,
-                [str(d) for _, d, _ in jobs],
-                [c for _, _, c in jobs],
-                [tmp] * len(jobs),
-            )
+        mapped = pool.map(
+            run_chunk, [str(d) for _, d, _ in jobs], [c for _, _, c in jobs], [tmp] * len(jobs)
         )
+        results = []
+        for (name, _, _), r in zip(jobs, mapped, strict=True):  # progress on stderr
+            results.append(r)
+            print(f"[{len(results)}/{len(jobs)}] {name} {r['chunk']}", file=sys.stderr)
     rows = [{**r, "setting": n, "dataset": Path(d).parents[2].name} for (n, d, _), r in
             zip(jobs, results, strict=True)]  # fmt: skip
     print(f"split {a.split}, {len(dirs)} chunks, results {a.results}\n")

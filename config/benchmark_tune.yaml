@@ -1,11 +1,13 @@
 # Overlay: the benchmark's tuning profile (docs/kinfit.md "Tuning on the benchmark's train
 # split"): 13 train takes of the benchmark's train subjects (resources/cmu_full/benchmark_tune.tsv:
 # 14 chunks, 132 s, 13 action groups; none of them in the simulator's calibration set, the
-# default sheet's takes), both detection presets, priors from every train subject as in the
-# benchmark. benchmarks/tune_kinfit.py runs the kinematic fit with other settings on its
+# default sheet's takes), both detection presets, the benchmark's own priors (every train
+# subject). benchmarks/tune_kinfit.py runs the kinematic fit with other settings on its
 # smoothed inputs.
 #   snakemake --cores 2 --configfile config/benchmark_tune.yaml
-results: results/benchmark_tune
+# The benchmark's results folder: the same bench_train ingest and priors (built once), its own
+# datasets tune_hmr and tune_blazepose beside bench_hmr and bench_blazepose.
+results: results/benchmark
 chunk_frames: 1000            # at most 20 s per chunk at 50 fps
 
 datasets:
