@@ -359,6 +359,15 @@ def test_tune_kinfit_benchmark_prints_one_row_per_setting(tiny_run, tmp_path):
     assert "s16/16_35/c00" in out and "s02/02_01" not in out  # train only
 
 
+def test_benchmark_report_reads_a_finished_run(tiny_run):
+    tmp, _ = tiny_run
+    out = run_benchmark(
+        "benchmark_report.py",
+        *("--results", str(tmp / "results"), "--datasets", "tiny", "--per-chunk", "val"),
+    )
+    assert "| tiny | val | 1 |" in out and "s02/02_01/c00" in out, out[-2000:]
+
+
 def test_cluster_resources_benchmark_reads_a_finished_run(tiny_run):
     tmp, _ = tiny_run
     out = run_benchmark("cluster_resources.py", str(tmp / "results"))
