@@ -365,7 +365,8 @@ def test_benchmark_report_reads_a_finished_run(tiny_run):
         "benchmark_report.py",
         *("--results", str(tmp / "results"), "--datasets", "tiny", "--per-chunk", "val"),
     )
-    assert "| tiny | val | 1 |" in out and "s02/02_01/c00" in out, out[-2000:]
+    # the tiny run cuts 02_01 (140 frames at 50 fps) into two chunks of 70
+    assert "| tiny | val | 2 | 140 |" in out and "s02/02_01/c01" in out, out[-2000:]
 
 
 def test_cluster_resources_benchmark_reads_a_finished_run(tiny_run):
