@@ -9,8 +9,8 @@ disables it. Presets (see docs/keypoints.md for the tables and the calibration):
 
 * ``hmr``: an HMR-class per-frame network with the error structure of one network making
   both the 2D and the 3D (paper 3.1, 2.5D heatmaps), calibrated (benchmarks/
-  calibrate_keypoints.py) so that the smoothed input has an MPJPE of about 80 mm and the
-  kinematic fit gains about 7 % (paper Table 3: HMR 78.9 -> 73.6 mm).
+  calibrate_keypoints.py) so that the smoothed input has an MPJPE of about 80 mm (81.4) and the
+  kinematic fit gains 5-20 % (12.4 %; paper Table 3: HMR 78.9 -> 73.6 mm, 7 %).
 * ``blazepose``: derived from the measured model ``resources/noise/blazepose_noise_model.json``
   (BlazePose on the Pose2Sim demo, by the shared data team) by
   :func:`physmotion.keypoints.noise.blazepose_params`, with the error structure on top.
