@@ -30,6 +30,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import copy  # noqa: E402
 import logging  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -41,13 +42,14 @@ import yaml  # noqa: E402
 
 from physmotion.body import skeleton  # noqa: E402
 from physmotion.body.ik import make_ik_artifact  # noqa: E402
-from physmotion.datasets.ingest import sequence_frame_count, write_ingest_chunk  # noqa: E402
 from physmotion.evaluation.metrics import estimation_metrics  # noqa: E402
 from physmotion.fitting.kinfit import make_kinfit_artifact  # noqa: E402
 from physmotion.fitting.smoothing import make_smooth_artifact  # noqa: E402
 from physmotion.io.artifacts import Artifact  # noqa: E402
-from physmotion.io.sheet import read_sheet  # noqa: E402
 from physmotion.keypoints.simulated_stage import make_keypoints_artifact  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from init_error_levels import ingest_sheet  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 _EVAL3D = [j for j in skeleton.EVAL_JOINTS if j != 0]
@@ -117,28 +119,6 @@ def detection_figures(path: Path) -> dict[str, float]:
         "raw3d_mpjpe": 1000.0 * float(np.linalg.norm(e3, axis=-1).mean()),
         "lag1_3d": lag1,
     }
-
-
-def ingest_all(config: dict, sequences: int | None, tmp: Path) -> list[tuple[Path, dict]]:
-    ds = config["datasets"]["cmu"]
-    sheet = read_sheet(REPO / ds["sheet"], REPO / ds["root"])
-    if sequences is not None:
-        sheet = sheet.head(sequences)
-    out = []
-    for _, seq in sheet.iterrows():
-        from physmotion.workflow.config import dataset_skeleton_options
-
-        opts = dataset_skeleton_options(ds, seq["skeleton"])
-        n = sequence_frame_count(seq["path"], opts, config["fps"])
-        meta = {k: seq[k] for k in ("subject", "sequence", "action", "split")}
-        meta.update(dataset="cmu", chunk="c00")
-        gt = tmp / f"{seq['sequence']}_ingest.h5"
-        write_ingest_chunk(
-            gt, seq["path"], opts, config["ingest"], config["fps"], 0.0, 0, n,
-            config["min_frames"], meta,
-        )  # fmt: skip
-        out.append((gt, meta))
-    return out
 
 
 def run_one(
@@ -236,7 +216,7 @@ def main() -> None:
     t0 = time.perf_counter()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for gt, meta in ingest_all(config, args.sequences, Path(tmp)):
+        for gt, meta in ingest_sheet(config, Path(tmp), sequences=args.sequences):
             for preset in args.presets:
                 for seed in range(args.seeds):
                     rows.append(run_one(config, gt, meta, preset, seed, args))

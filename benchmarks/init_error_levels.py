@@ -33,41 +33,45 @@ REPO = Path(__file__).resolve().parents[1]
 METRICS = ("mpjpe_mm", "root_err_mm", "e_smooth_mm", "sigma_smooth_mm")
 
 
-def run(
-    presets: list[str], seeds: int, split: str | None, sequences: int | None = None
-) -> pd.DataFrame:
-    config = yaml.safe_load((REPO / "config.yaml").read_text())
+def ingest_sheet(
+    config: dict, tmp: Path, split: str | None = None, sequences: int | None = None
+) -> list[tuple[Path, dict]]:
+    """Every sequence of the default sheet (of ``split``; its first ``sequences``) ingested
+    whole as chunk c00 into ``tmp``: (ingest.h5, metadata) per sequence (also
+    benchmarks/calibrate_keypoints.py)."""
     ds = config["datasets"]["cmu"]
     sheet = read_sheet(REPO / ds["sheet"], REPO / ds["root"])
     if split:
         sheet = sheet[sheet["split"] == split]
     if sequences is not None:
         sheet = sheet.head(sequences)
+    out = []
+    for _, seq in sheet.iterrows():
+        opts = dataset_skeleton_options(ds, seq["skeleton"])
+        n = sequence_frame_count(seq["path"], opts, config["fps"])
+        meta = {k: seq[k] for k in ("subject", "sequence", "action", "split")}
+        meta.update(dataset="cmu", chunk="c00")
+        gt = tmp / f"{seq['sequence']}_ingest.h5"
+        write_ingest_chunk(
+            gt, seq["path"], opts, config["ingest"], config["fps"], 0.0, 0, n,
+            config["min_frames"], meta,
+        )  # fmt: skip
+        out.append((gt, meta))
+    return out
+
+
+def run(
+    presets: list[str], seeds: int, split: str | None, sequences: int | None = None
+) -> pd.DataFrame:
+    config = yaml.safe_load((REPO / "config.yaml").read_text())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for _, seq in sheet.iterrows():
-            opts = dataset_skeleton_options(ds, seq["skeleton"])
-            n = sequence_frame_count(seq["path"], opts, config["fps"])
-            meta = {k: seq[k] for k in ("subject", "sequence", "action", "split")}
-            meta.update(dataset="cmu", chunk="c00")
-            gt = tmp / f"{seq['sequence']}_ingest.h5"
-            write_ingest_chunk(
-                gt,
-                seq["path"],
-                opts,
-                config["ingest"],
-                config["fps"],
-                0.0,
-                0,
-                n,
-                config["min_frames"],
-                meta,
-            )
+        for gt, meta in ingest_sheet(config, tmp, split, sequences):
             for preset in presets:
                 for seed in range(seeds):
                     kp_cfg = {**config["keypoints"], "preset": preset, "seed": seed}
-                    kp, ik, sm = (tmp / f"{seq['sequence']}_{s}.h5" for s in ("kp", "ik", "sm"))
+                    kp, ik, sm = (tmp / f"{meta['sequence']}_{s}.h5" for s in ("kp", "ik", "sm"))
                     make_keypoints_artifact(gt, kp, kp_cfg, metadata=meta)
                     make_ik_artifact(kp, ik, config["ik"], metadata=meta)
                     make_smooth_artifact(ik, sm, config["smooth"], metadata=meta)
